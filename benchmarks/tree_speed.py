@@ -1,0 +1,89 @@
+"""Speed of the structured-tree impedance: numba kernel against the NumPy baseline.
+
+For the 10 parameter sets of ``st_reference_runs.npz`` and both trees (root
+radii 0.9 and 1.1 cm) this times :func:`hemolib.simulator.structured_tree.tree_impedance`
+and :func:`tree_baseline.tree_impedance_numpy` (best of several calls, after a
+warm-up call that compiles the numba kernel) and prints the times, their ratio
+and the largest relative difference of the two impedances.
+
+Usage::
+
+    python benchmarks/tree_speed.py [--reference DIR] [--repeats N]
+
+``DIR`` defaults to ``$HEMOLIB_REFERENCE_DATA``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tree_baseline import tree_impedance_numpy  # noqa: E402
+
+from hemolib.simulator.settings import preset  # noqa: E402
+from hemolib.simulator.structured_tree import TreeParameters, tree_impedance  # noqa: E402
+
+ROOT_RADII = {"LPA": 0.9, "RPA": 1.1}
+"""Tree root radii [cm]: the outlet radii of the LPA and the RPA."""
+
+
+def best_time(function: Callable[[], np.ndarray], repeats: int) -> tuple[float, np.ndarray]:
+    """Shortest wall time [s] of ``repeats`` calls and the result of the last call."""
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = function()
+        best = min(best, time.perf_counter() - start)
+    return best, result
+
+
+def main() -> None:
+    """Run the benchmark and print one line per tree and a summary."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reference", type=Path, default=os.environ.get("HEMOLIB_REFERENCE_DATA"),
+                        help="folder holding st_reference_runs.npz")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls per tree")
+    args = parser.parse_args()
+    if args.reference is None:
+        parser.error("give --reference or set HEMOLIB_REFERENCE_DATA")
+    params = np.load(args.reference / "st_reference_runs.npz")["params"]
+    settings = preset("structured-tree")
+    first = params[0]
+    tree_impedance(ROOT_RADII["LPA"], TreeParameters(*first[3:7]), *first[:3], settings)
+
+    print(f"{'run':>3} {'tree':>4} {'numba [ms]':>10} {'numpy [ms]':>10} {'ratio':>6} "
+          f"{'max rel diff':>12}")
+    fast_total = slow_total = worst = 0.0
+    ratios = []
+    for run, row in enumerate(params):
+        k1, k2, k3 = row[:3]
+        tree = TreeParameters(*row[3:7])
+        for name, radius in ROOT_RADII.items():
+            call = (radius, tree, k1, k2, k3, settings)
+            fast, z_fast = best_time(functools.partial(tree_impedance, *call), args.repeats)
+            slow, z_slow = best_time(functools.partial(tree_impedance_numpy, *call), args.repeats)
+            diff = float(np.max(np.abs(z_fast - z_slow) / np.abs(z_slow)))
+            print(f"{run:>3} {name:>4} {1e3 * fast:>10.1f} {1e3 * slow:>10.1f} "
+                  f"{slow / fast:>6.2f} {diff:>12.2e}")
+            fast_total += fast
+            slow_total += slow
+            worst = max(worst, diff)
+            ratios.append(slow / fast)
+    print(f"total: numba {1e3 * fast_total:.0f} ms, numpy {1e3 * slow_total:.0f} ms, "
+          f"ratio {slow_total / fast_total:.2f} (per tree {min(ratios):.2f}-{max(ratios):.2f}), "
+          f"max rel diff {worst:.2e}")
+
+
+if __name__ == "__main__":
+    main()

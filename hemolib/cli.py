@@ -1,0 +1,146 @@
+"""Command-line interface: ``python -m hemolib <command> ...``.
+
+Commands
+--------
+simulate
+    One simulation to periodic steady state, written to an npz file.
+demo
+    Simulate both models at a typical parameter set, print a summary and
+    write a figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .errors import HemolibError
+from .parameters import MODELS, parameter_space
+from .simulator import PRESETS, preset, simulate
+
+DEMO_PARAMETERS = {
+    "windkessel": {"k1": 1e7, "k2": -20.0, "k3": 1.2e5, "Rp1": 2.0, "Rp2": 2.0, "Rd1": 8.0,
+                   "Rd2": 8.0, "CT1": 0.3, "CT2": 0.3},
+    "structured-tree": {"k1": 1e7, "k2": -20.0, "k3": 3e5, "alpha": 0.82, "beta": 0.66,
+                        "lrr": 35.0, "rmin": 0.005},
+}
+"""Typical parameter sets inside the sampling bounds, used by ``demo``."""
+
+
+def _parameter_help() -> str:
+    lines = []
+    for model in MODELS:
+        space = parameter_space(model)
+        items = ", ".join(f"{n} [{u}] in [{lo:g}, {hi:g}]"
+                          for n, u, lo, hi in zip(space.names, space.units, space.lower, space.upper))
+        lines.append(f"{model}: {items}")
+    return "; ".join(lines)
+
+
+def _parse_params(items: list[str]) -> dict[str, float]:
+    params = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--param expects NAME=VALUE, got {item!r}")
+        try:
+            params[name.strip()] = float(value)
+        except ValueError:
+            raise SystemExit(f"--param {name}: {value!r} is not a number") from None
+    return params
+
+
+def _summary(result) -> dict:
+    c = result.condensed()
+    return {
+        "model": result.model,
+        "cycles": result.cycles,
+        "converged": result.converged,
+        "last_sse_mmHg2": result.sse[-1] if result.sse else None,
+        "MPA_midpoint_pressure_mmHg": [float(c.pressure[0].min()), float(c.pressure[0].max())],
+        "mean_flow_mL_per_s": {n: float(result.flow[i, 1].mean())
+                               for i, n in enumerate(result.vessel_names)},
+    }
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    settings = preset(args.preset or args.model)
+    start = time.perf_counter()
+    result = simulate(args.model, _parse_params(args.param), inflow=args.inflow,
+                      settings=settings, check_bounds=not args.no_bounds)
+    elapsed = time.perf_counter() - start
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result.to_npz(out)
+    summary = _summary(result) | {"seconds": round(elapsed, 3), "out": str(out)}
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .plotting import plot_waveforms
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results, summaries = [], {}
+    for model in MODELS:
+        start = time.perf_counter()
+        result = simulate(model, DEMO_PARAMETERS[model])
+        elapsed = time.perf_counter() - start
+        results.append(result)
+        summaries[model] = _summary(result) | {"parameters": DEMO_PARAMETERS[model],
+                                               "seconds": round(elapsed, 3)}
+        print(f"{model:16s} {result.cycles + 1:3d} cycles {elapsed:6.2f} s  MPA midpoint pressure "
+              f"{result.condensed().pressure[0].min():6.1f}-{result.condensed().pressure[0].max():6.1f}"
+              " mmHg")
+    fig = plot_waveforms(results)
+    fig.savefig(out / "demo_waveforms.png", dpi=120)
+    (out / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")
+    print(f"wrote {out / 'demo_waveforms.png'} and {out / 'summary.json'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m hemolib", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser(
+        "simulate", help="simulate one parameter set to periodic steady state",
+        description="Simulate the MPA-LPA-RPA network to periodic steady state and write the "
+                    "output cycle (t [s]; pressure [mmHg], flow [mL/s], area [cm^2] of shape "
+                    "(vessel, location, time); x [cm]) to an npz file.")
+    sim.add_argument("--model", choices=MODELS, required=True, help="outflow boundary condition")
+    sim.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="a parameter in natural units, repeated for each parameter. "
+                          + _parameter_help())
+    sim.add_argument("--inflow", metavar="FILE",
+                     help="one-column text file of MPA inflow [mL/s] over one 0.9 s period "
+                          "(sample j at t = j T/n); default: the built-in pulse")
+    sim.add_argument("--preset", choices=PRESETS,
+                     help="solver settings preset (default: the model's fast preset)")
+    sim.add_argument("--no-bounds", action="store_true",
+                     help="allow parameters outside the study's sampling bounds")
+    sim.add_argument("--out", required=True, metavar="FILE.npz", help="output file")
+    sim.set_defaults(func=cmd_simulate)
+
+    demo = sub.add_parser("demo", help="simulate both models once, print a summary, write a figure")
+    demo.add_argument("--out", default="results/demo", metavar="DIR",
+                      help="output folder (default results/demo)")
+    demo.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except HemolibError as exc:
+        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

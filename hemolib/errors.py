@@ -1,0 +1,45 @@
+"""Exception hierarchy of hemolib.
+
+Every error raised on purpose by hemolib derives from :class:`HemolibError`, so
+an ensemble can record any of them as a failed sample and carry on. Messages
+name the offending value, the allowed range and, where there is one, the fix.
+"""
+
+from __future__ import annotations
+
+
+class HemolibError(Exception):
+    """Base class of all errors raised deliberately by hemolib."""
+
+
+class ParameterError(HemolibError, ValueError):
+    """A model parameter is unknown, missing, non-finite, non-physical or out of bounds."""
+
+
+class SettingsError(HemolibError, ValueError):
+    """A solver setting has an invalid value or an invalid combination of values."""
+
+
+class InflowError(HemolibError, ValueError):
+    """The inflow waveform is unreadable, empty, too short or not finite."""
+
+
+class StabilityError(HemolibError):
+    """The time integration became unstable.
+
+    Raised for a violated CFL condition, for supercritical flow at a boundary
+    (where the characteristic boundary treatment is undefined) and for
+    non-finite values in the solution.
+    """
+
+
+class ConvergenceError(HemolibError):
+    """An iteration failed to converge.
+
+    Raised when the periodic steady state is not reached within the cycle cap,
+    and when a Newton iteration at a junction or an outlet does not converge.
+    """
+
+
+class DatasetError(HemolibError):
+    """An ensemble store or data set is inconsistent, corrupted or incompatible."""

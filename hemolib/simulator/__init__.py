@@ -1,0 +1,7 @@
+"""The 1D network solver: settings, inflow, kernels, outlets and ``simulate``."""
+
+from .result import CondensedResult, SimulationResult
+from .run import simulate
+from .settings import PRESETS, SolverSettings, preset
+
+__all__ = ["CondensedResult", "PRESETS", "SimulationResult", "SolverSettings", "preset", "simulate"]

@@ -1,0 +1,82 @@
+"""Periodic solution of a lumped model of the network, used as initial state.
+
+The large vessels are lumped into one compliance node with the exact tube-law
+volume V(P) = sum_v A0_v L_v (1 + P/f_v)^2 at a common pressure P; each outlet
+draws the flow q_o = Y_o * P through its discrete admittance (Windkessel or
+structured tree). With the solver's own backward-Euler time stepping and inflow
+samples the periodic orbit satisfies, for n = 1..M,
+
+    (V(P_n) - V(P_{n-1}))/k + sum_o (Y_o * P)_n = Q_in(t_n),
+
+which is solved in the frequency domain by a Newton-like iteration with the
+compliance linearised at the mean pressure. Starting the PDE from this orbit
+instead of from rest removes most of the slow approach to periodicity. The
+orbit is only an initial guess: if the iteration has not met its tolerance
+after :data:`MAX_ITERATIONS` steps, the last iterate is used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .grid import Grid
+
+MAX_ITERATIONS = 100
+TOLERANCE = 1e-10
+
+
+@dataclass(frozen=True)
+class LumpedOrbit:
+    """Periodic lumped solution at steps n = 1..M (non-dimensional).
+
+    Attributes
+    ----------
+    pressure : numpy.ndarray
+        (M,) vessel pressure P_n.
+    outflow : numpy.ndarray
+        (O, M) outlet flows q_{o,n}.
+    """
+
+    pressure: np.ndarray
+    outflow: np.ndarray
+
+
+def periodic_orbit(grid: Grid, inflow: np.ndarray, admittance: np.ndarray, k: float) -> LumpedOrbit:
+    """Solve the lumped model for its periodic orbit.
+
+    Parameters
+    ----------
+    grid : Grid
+        Provides vessel volumes and stiffnesses.
+    inflow : numpy.ndarray
+        (M,) inflow Q_in(t_n) for n = 1..M (non-dimensional).
+    admittance : numpy.ndarray
+        (O, M) discrete admittance of each outlet on the FFT frequencies
+        (q-hat = Y * p-hat).
+    k : float
+        Non-dimensional time step.
+    """
+    m = inflow.size
+    length = grid.ncell * grid.h
+    vol0 = grid.a0 * length
+
+    def volume(p):
+        return np.sum(vol0[:, None] * (1.0 + p[None, :] / grid.f[:, None]) ** 2, axis=0)
+
+    y_total = admittance.sum(axis=0)
+    p_mean = inflow.mean() / y_total[0].real
+    compliance = np.sum(vol0 * 2.0 * (1.0 + p_mean / grid.f) / grid.f)
+    diff = (1.0 - np.exp(-2j * np.pi * np.arange(m) / m)) / k
+    operator = compliance * diff + y_total
+    p = np.full(m, p_mean)
+    scale = max(1.0, np.max(np.abs(inflow)))
+    for _ in range(MAX_ITERATIONS):
+        vol = volume(p)
+        residual = (vol - np.roll(vol, 1)) / k + np.fft.ifft(y_total * np.fft.fft(p)).real - inflow
+        if np.max(np.abs(residual)) <= TOLERANCE * scale:
+            break
+        p = p - np.fft.ifft(np.fft.fft(residual) / operator).real
+    outflow = np.fft.ifft(admittance * np.fft.fft(p)[None, :], axis=1).real
+    return LumpedOrbit(p, outflow)

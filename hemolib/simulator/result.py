@@ -1,0 +1,103 @@
+"""Simulation results: the output cycle at every vessel's three output points."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import SettingsError
+from .grid import LOCATIONS
+from .settings import SolverSettings
+
+CONDENSED_SAMPLES = 32
+"""Samples per cycle of the condensed midpoint series the analysis uses."""
+
+
+@dataclass(frozen=True)
+class CondensedResult:
+    """The condensed midpoint series (32 instants per cycle).
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        (32,) time into the output cycle [s].
+    pressure, flow, area : numpy.ndarray
+        (V, 32) midpoint pressure [mmHg], flow [mL/s] and area [cm^2] per vessel.
+    """
+
+    t: np.ndarray
+    pressure: np.ndarray
+    flow: np.ndarray
+    area: np.ndarray
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """One simulated cardiac cycle at periodic steady state.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        (T,) output instants [s] relative to the start of the output cycle,
+        t_j = j T/T_out for j = 1..T_out (the last one is the end of the cycle).
+    pressure, flow, area : numpy.ndarray
+        (V, 3, T) pressure [mmHg], flow [mL/s] and area [cm^2] per vessel
+        (MPA, LPA, RPA) at the proximal, midpoint and distal output locations.
+    x : numpy.ndarray
+        (V, 3) positions of the output locations [cm].
+    cycles : int
+        Cycles run before the output cycle (the cycle whose periodic test passed).
+    converged : bool
+        Whether the periodic test passed within the cycle cap.
+    sse : tuple of float
+        Periodic test value [mmHg^2] of every cycle from the second on.
+    periodicity : float
+        The same test between the output cycle and the cycle before [mmHg^2].
+    model : str
+        ``"windkessel"`` or ``"structured-tree"``.
+    params : dict
+        The parameters simulated (natural units).
+    settings : SolverSettings
+        The settings used.
+    vessel_names : tuple of str
+        Vessel names in index order.
+    """
+
+    t: np.ndarray
+    pressure: np.ndarray
+    flow: np.ndarray
+    area: np.ndarray
+    x: np.ndarray
+    cycles: int
+    converged: bool
+    sse: tuple[float, ...]
+    periodicity: float
+    model: str
+    params: dict
+    settings: SolverSettings = field(repr=False)
+    vessel_names: tuple[str, ...] = ("MPA", "LPA", "RPA")
+    locations: tuple[str, ...] = LOCATIONS
+
+    def condensed(self) -> CondensedResult:
+        """The 32-sample midpoint series of the study.
+
+        Every (T/32)-th output instant from the first: for the Windkessel preset
+        t_m = (1 + 16 m) T/512, for the structured tree t_m = (1 + 32 m) T/1024,
+        m = 0..31.
+        """
+        n = self.t.size
+        if n % CONDENSED_SAMPLES:
+            raise SettingsError(f"{n} outputs per period cannot be condensed to "
+                                f"{CONDENSED_SAMPLES} samples; use a multiple of 32")
+        s = slice(0, None, n // CONDENSED_SAMPLES)
+        return CondensedResult(self.t[s], self.pressure[:, 1, s], self.flow[:, 1, s],
+                               self.area[:, 1, s])
+
+    def to_npz(self, path) -> None:
+        """Write the arrays (and the parameters as ``param_names``/``param_values``) to ``path``."""
+        np.savez(path, t=self.t, pressure=self.pressure, flow=self.flow, area=self.area, x=self.x,
+                 cycles=self.cycles, converged=self.converged,
+                 vessel_names=np.array(self.vessel_names), locations=np.array(self.locations),
+                 param_names=np.array(list(self.params)),
+                 param_values=np.array(list(self.params.values()), dtype=float))

@@ -1,0 +1,276 @@
+"""``simulate``: one parameter set to the periodic steady state and its output cycle."""
+
+from __future__ import annotations
+
+from os import PathLike
+from typing import Mapping
+
+import numpy as np
+
+from ..errors import ConvergenceError, SettingsError
+from ..network import Network, pulmonary_network
+from ..parameters import check_model, parameter_space
+from .acceleration import AndersonMixer
+from .engine import CycleEngine, Outlet, State
+from .grid import Grid, build_grid
+from .inflow import inflow_samples
+from .lumped import periodic_orbit
+from .result import SimulationResult
+from .settings import SolverSettings, preset
+from .structured_tree import TreeParameters, structured_tree
+from .windkessel import check_windkessel, windkessel_admittance
+
+
+def simulate(model: str, params: Mapping[str, float], *,
+             inflow: None | str | PathLike | np.ndarray = None,
+             settings: SolverSettings | None = None,
+             check_bounds: bool = True) -> SimulationResult:
+    """Simulate the pulmonary network to periodic steady state.
+
+    Parameters
+    ----------
+    model : {"windkessel", "structured-tree"}
+        Outflow boundary condition at the LPA and RPA.
+    params : mapping
+        Windkessel: ``k1 k2 k3 Rp1 Rp2 Rd1 Rd2 CT1 CT2``; structured tree:
+        ``k1 k2 k3 alpha beta lrr rmin``. k1, k3 [g cm^-1 s^-2], k2 [1/cm],
+        Windkessel values non-dimensional (index 1 = LPA, 2 = RPA), rmin [cm].
+    inflow : None, path or array, optional
+        MPA inflow [mL/s] over one period: ``None`` for the built-in pulse, a
+        one-column text file, or an array (see
+        :func:`hemolib.simulator.inflow.inflow_samples`).
+    settings : SolverSettings, optional
+        Defaults to the model's fast preset (``"windkessel"`` or
+        ``"structured-tree"``).
+    check_bounds : bool
+        Reject parameters outside the study's sampling bounds.
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    ParameterError, InflowError, SettingsError
+        For invalid input.
+    StabilityError
+        If the time integration becomes unstable (CFL, supercritical flow, NaN).
+    ConvergenceError
+        If the periodic state is not reached within ``settings.max_cycles``
+        (unless ``settings.raise_on_nonconvergence`` is false) or a Newton
+        iteration fails.
+
+    Examples
+    --------
+    >>> result = simulate("windkessel", {"k1": 1e7, "k2": -20, "k3": 1e5, "Rp1": 2, "Rp2": 2,
+    ...                                  "Rd1": 8, "Rd2": 8, "CT1": 0.3, "CT2": 0.3})
+    >>> result.pressure.shape
+    (3, 3, 512)
+    """
+    model = check_model(model)
+    settings = preset(model) if settings is None else settings
+    values = dict(zip(parameter_space(model).names,
+                      parameter_space(model).validate(params, check_bounds).tolist()))
+    network = pulmonary_network()
+    grid = build_grid(network, settings, values["k1"], values["k2"], values["k3"])
+    if model == "windkessel":
+        if settings.inflow_wrap != "zero":
+            raise SettingsError("settings.inflow_wrap = 'lpa-admittance' needs structured-tree outlets")
+        outlets = _windkessel_outlets(network, values, settings)
+    else:
+        outlets = _tree_outlets(network, values, settings)
+    schedule = inflow_schedule(inflow_samples(inflow, settings) / settings.flow_scale, settings,
+                               _wrap_value(outlets, settings))
+    engine = CycleEngine(grid, outlets, schedule, settings, network.names,
+                         memory_from=_memory_start(settings))
+    state = initial_state(engine, settings)
+    cycles, sse, converged, last_inlet = periodic_state(engine, state, settings)
+    records = engine.run(cycles * engine.m, state)
+    m_out = settings.outputs_per_period
+    return SimulationResult(
+        t=np.arange(1, m_out + 1) * (settings.period / m_out),
+        pressure=records[0], flow=records[1], area=records[2], x=grid.x_out,
+        cycles=cycles, converged=converged, sse=tuple(sse),
+        periodicity=float(np.sum((records[0, 0, 0] - last_inlet) ** 2)), model=model, params=values,
+        settings=settings, vessel_names=network.names)
+
+
+def _windkessel_outlets(network: Network, values: dict, settings: SolverSettings) -> list[Outlet]:
+    outlets = []
+    for i, v in enumerate(network.terminals, start=1):
+        rp, rd, ct = values[f"Rp{i}"], values[f"Rd{i}"], values[f"CT{i}"]
+        check_windkessel(network.vessels[v].name, rp, rd, ct)
+        outlets.append(Outlet(v, (rp, rd, ct), None,
+                              windkessel_admittance(rp, rd, ct, settings.time_step,
+                                                    settings.steps_per_period)))
+    return outlets
+
+
+def _tree_outlets(network: Network, values: dict, settings: SolverSettings) -> list[Outlet]:
+    outlets = []
+    unknown = set(settings.tree_overrides) - {network.vessels[v].name for v in network.terminals}
+    if unknown:
+        raise SettingsError(f"settings.tree_overrides names {sorted(unknown)}, which are not "
+                            f"terminal vessels ({[network.vessels[v].name for v in network.terminals]})")
+    for v in network.terminals:
+        vessel = network.vessels[v]
+        shared = {key: values[key] for key in ("alpha", "beta", "lrr", "rmin")}
+        shared.update(settings.tree_overrides.get(vessel.name, {}))
+        tree = structured_tree(vessel.radius, TreeParameters(**shared), values["k1"], values["k2"],
+                               values["k3"], settings)
+        outlets.append(Outlet(v, None, tree.kernel, settings.time_step * np.fft.fft(tree.kernel)))
+    return outlets
+
+
+def _wrap_value(outlets: list[Outlet], settings: SolverSettings) -> float:
+    """The non-dimensional inflow applied at t = m T (see ``SolverSettings.inflow_wrap``)."""
+    if settings.inflow_wrap == "zero":
+        return 0.0
+    # the number 1/Z~(0) of the first outlet's tree, read as a flow in mL/s
+    return float(outlets[0].admittance[0].real) / settings.flow_scale
+
+
+def _memory_start(settings: SolverSettings) -> int:
+    """First step whose outlet convolution uses the memory term."""
+    if settings.tree_memory_first_cycle or settings.initial_state == "lumped":
+        return 0
+    return settings.steps_per_period + 1
+
+
+def inflow_schedule(samples: np.ndarray, settings: SolverSettings, wrap: float) -> np.ndarray:
+    """Inflow applied at each time level, in the kernel's index mapping.
+
+    Parameters
+    ----------
+    samples : numpy.ndarray
+        (M,) non-dimensional inflow, entry j belonging to t = (j+1) T/M.
+    settings : SolverSettings
+        ``inflow_lead_one_sample`` selects the reference's mapping.
+    wrap : float
+        Value applied at t = m T, m >= 1, under the reference's mapping.
+
+    Returns
+    -------
+    numpy.ndarray
+        (M+1,) entry n % M is applied at t_n (n % M != 0), entry M at t = m T
+        (m >= 1) and entry 0 at t = 0.
+    """
+    if settings.inflow_lead_one_sample:
+        return np.concatenate((samples, [wrap]))
+    return np.concatenate(([samples[-1]], samples))
+
+
+def initial_state(engine: CycleEngine, settings: SolverSettings) -> State:
+    """Initial state at rest or on the lumped model's periodic orbit."""
+    g = engine.grid
+    a0 = g.a0[g.node_vessel]
+    history = engine.empty_history()
+    if settings.initial_state == "rest":
+        return State(np.stack([a0, np.full(g.n_nodes, settings.initial_flow)]), history)
+    m = engine.m
+    steps = np.arange(1, m + 1)
+    inflow = engine.schedule[np.where(steps % m == 0, m, steps % m)]
+    orbit = periodic_orbit(g, inflow, np.array([o.admittance for o in engine.outlets]),
+                           settings.time_step)
+    p_end = orbit.pressure[-1]
+    a = a0 * (1.0 + p_end / g.f[g.node_vessel]) ** 2
+    flows = _vessel_flows(engine, orbit.outflow[:, -1])
+    q = flows[g.node_vessel]
+    if engine.has_trees:
+        ring = np.roll(orbit.pressure, 1)  # entry j holds P at step j (mod M)
+        history[:] = np.tile(ring, 2)
+    return State(np.stack([a, q]), history)
+
+
+def _vessel_flows(engine: CycleEngine, outflow: np.ndarray) -> np.ndarray:
+    """Flow of every vessel when each terminal carries its outlet flow."""
+    g = engine.grid
+    flows = np.zeros(g.ncell.size)
+    flows[engine.out_vessel] = outflow
+    for parent, d1, d2 in g.junctions[::-1]:
+        flows[parent] = flows[d1] + flows[d2]
+    return flows
+
+
+def _pack(state: State, engine: CycleEngine) -> np.ndarray:
+    parts = [state.u.ravel()]
+    if engine.has_trees:
+        parts.append(state.history[:, : engine.m].ravel())
+    return np.concatenate(parts)
+
+
+def _unpack(x: np.ndarray, state: State, engine: CycleEngine) -> None:
+    n = state.u.size
+    state.u[:] = x[:n].reshape(state.u.shape)
+    if engine.has_trees:
+        ring = x[n:].reshape(len(engine.outlets), engine.m)
+        state.history[:] = np.concatenate((ring, ring), axis=1)
+
+
+def _pressure_weights(state: State, engine: CycleEngine, settings: SolverSettings) -> np.ndarray:
+    """Weights turning (A, Q, history) differences into non-dimensional pressures."""
+    g = engine.grid
+    f = g.f[g.node_vessel]
+    a = state.u[0]
+    root = np.sqrt(a / g.a0[g.node_vessel])
+    w_a = f / (2.0 * a * root)  # dp/dA
+    c = np.sqrt(f * root / (2.0 * settings.froude2))
+    w_q = settings.froude2 * c / a  # characteristic impedance
+    parts = [w_a, w_q]
+    if engine.has_trees:
+        parts.append(np.ones(len(engine.outlets) * engine.m))
+    return np.concatenate(parts)
+
+
+def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
+                   ) -> tuple[int, list[float], bool, np.ndarray]:
+    """Run cycles until the periodic test passes; ``state`` ends at the output cycle's start.
+
+    The test is the reference's: the sum over the output instants of the squared
+    change of MPA inlet pressure between two consecutive cycles of the plain
+    time integration is below ``settings.cycle_tolerance`` [mmHg^2]. With
+    Anderson acceleration, mixed states are used only while that change is above
+    the tolerance; the test itself is applied to two plain consecutive cycles.
+
+    Returns
+    -------
+    cycles : int
+        Cycle at which the test passed (or the cap).
+    sse : list of float
+        Test value of every cycle from the second on [mmHg^2].
+    converged : bool
+        Whether the test passed.
+    inlet : numpy.ndarray
+        MPA inlet pressure [mmHg] at the output instants of the last cycle.
+    """
+    m = engine.m
+    mixer = None
+    if settings.acceleration == "anderson":
+        n_nodes = state.u.shape[1]
+        mixer = AndersonMixer(settings.anderson_memory, _pressure_weights(state, engine, settings),
+                              valid=lambda x: bool(np.all(np.isfinite(x)) and np.all(x[:n_nodes] > 0)))
+    previous = None
+    continued = True  # the state is the plain image of the previous cycle's start
+    sse_history: list[float] = []
+    sse = np.inf
+    for cycle in range(1, settings.max_cycles + 1):
+        start = _pack(state, engine) if mixer is not None else None
+        inlet = engine.run((cycle - 1) * m, state)[0, 0, 0]
+        if previous is not None:
+            sse = float(np.sum((inlet - previous) ** 2))
+            sse_history.append(sse)
+            if continued and sse < settings.cycle_tolerance:
+                return cycle, sse_history, True, inlet
+        previous = inlet
+        continued = True
+        if mixer is not None and not sse < settings.cycle_tolerance:
+            x_next, continued = mixer.step(start, _pack(state, engine))
+            if not continued:
+                _unpack(x_next, state, engine)
+    if settings.raise_on_nonconvergence:
+        raise ConvergenceError(
+            f"no periodic steady state within settings.max_cycles = {settings.max_cycles} cycles: "
+            f"the last change of MPA inlet pressure was {sse:.3g} mmHg^2 > "
+            f"cycle_tolerance = {settings.cycle_tolerance:g}; raise max_cycles, or pass settings "
+            "with raise_on_nonconvergence=False to get the last cycle flagged converged=False")
+    return settings.max_cycles, sse_history, False, previous

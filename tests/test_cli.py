@@ -1,0 +1,43 @@
+"""The command-line interface."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hemolib.cli import DEMO_PARAMETERS, main
+
+
+def test_simulate_writes_npz(tmp_path, capsys):
+    out = tmp_path / "r.npz"
+    args = ["simulate", "--model", "windkessel", "--out", str(out)]
+    for name, value in DEMO_PARAMETERS["windkessel"].items():
+        args += ["--param", f"{name}={value}"]
+    assert main(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["converged"]
+    with np.load(out) as data:
+        assert data["pressure"].shape == (3, 3, 512)
+        assert list(data["param_names"]) == list(DEMO_PARAMETERS["windkessel"])
+
+
+def test_simulate_reports_bad_input(tmp_path, capsys):
+    assert main(["simulate", "--model", "windkessel", "--param", "k1=1e7",
+                 "--out", str(tmp_path / "r.npz")]) == 2
+    assert "missing: k2" in capsys.readouterr().err
+
+
+def test_help_documents_units(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    text = capsys.readouterr().out
+    assert "k1 [g cm^-1 s^-2]" in text and "rmin [cm]" in text
+
+
+def test_demo_writes_figure_and_summary(tmp_path):
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "demo_waveforms.png").stat().st_size > 10_000
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert set(summary) == {"windkessel", "structured-tree"}
