@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test benchmark clean
+.PHONY: install run test benchmark data clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,14 @@ test: $(STAMP)
 benchmark: $(STAMP)
 	$(PY) benchmarks/simulator_speed.py
 	$(PY) benchmarks/tree_speed.py
+	$(PY) benchmarks/ensemble_throughput.py
+
+# the shipped data sets (resumable: rerun after an interruption)
+data: $(STAMP)
+	$(PY) -m hemolib ensemble --model windkessel --n 2500 --seed 1 --out data/windkessel/train.npz
+	$(PY) -m hemolib ensemble --model windkessel --n 100 --seed 2 --out data/windkessel/test.npz
+	$(PY) -m hemolib ensemble --model structured-tree --n 3000 --seed 3 --out data/structured-tree/train.npz
+	$(PY) -m hemolib ensemble --model structured-tree --n 100 --seed 4 --out data/structured-tree/test.npz
 
 clean:
 	rm -rf results .pytest_cache

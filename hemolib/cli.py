@@ -4,6 +4,9 @@ Commands
 --------
 simulate
     One simulation to periodic steady state, written to an npz file.
+ensemble
+    A Latin-hypercube design simulated in parallel (local processes or a Dask
+    cluster), resumable, written as a data set (npz + JSON manifest).
 demo
     Simulate both models at a typical parameter set, print a summary and
     write a figure.
@@ -80,6 +83,33 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ensemble(args: argparse.Namespace) -> int:
+    from .ensemble import run_ensemble
+
+    out = Path(args.out)
+    store = Path(args.store) if args.store else out.with_suffix(".store")
+    params = parameter_space(args.model).sample(args.n, seed=args.seed)
+    settings = preset(args.preset or args.model)
+    executor, client = None, None
+    if args.scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise SystemExit("--scheduler needs dask.distributed: pip install 'hemolib[cluster]'") from None
+        client = Client(args.scheduler)
+        executor = client.get_executor()
+    try:
+        dataset = run_ensemble(args.model, params, store=store, executor=executor,
+                               settings=settings, inflow=args.inflow, workers=args.workers,
+                               seed=args.seed, out=out, progress=not args.quiet)
+    finally:
+        if client is not None:
+            client.close()
+    print(f"{out}: {len(dataset)} samples, {dataset.n_failed} failed, "
+          f"{dataset.manifest['wall_time_s']:.1f} s")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .plotting import plot_waveforms
 
@@ -125,6 +155,26 @@ def build_parser() -> argparse.ArgumentParser:
                      help="allow parameters outside the study's sampling bounds")
     sim.add_argument("--out", required=True, metavar="FILE.npz", help="output file")
     sim.set_defaults(func=cmd_simulate)
+
+    ens = sub.add_parser(
+        "ensemble", help="simulate a Latin-hypercube design in parallel, resumably",
+        description="Sample N parameter sets by Latin hypercube over the study's bounds (k1, k3 "
+                    "log-uniform), simulate them on local processes or a Dask cluster and write "
+                    "the condensed midpoint series as OUT (npz) with a JSON manifest beside it. "
+                    "Finished chunks are kept in the store folder; rerunning the same command "
+                    "resumes.")
+    ens.add_argument("--model", choices=MODELS, required=True)
+    ens.add_argument("--n", type=int, required=True, help="number of samples")
+    ens.add_argument("--seed", type=int, required=True, help="seed of the Latin-hypercube design")
+    ens.add_argument("--out", required=True, metavar="FILE.npz", help="data set to write")
+    ens.add_argument("--store", metavar="DIR", help="chunk folder (default: OUT with suffix .store)")
+    ens.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    ens.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                     help="address of a Dask scheduler; run on its workers instead of locally")
+    ens.add_argument("--preset", choices=PRESETS, help="solver settings preset (default: the model's)")
+    ens.add_argument("--inflow", metavar="FILE", help="inflow file [mL/s] (default: built-in pulse)")
+    ens.add_argument("--quiet", action="store_true", help="no progress bar")
+    ens.set_defaults(func=cmd_ensemble)
 
     demo = sub.add_parser("demo", help="simulate both models once, print a summary, write a figure")
     demo.add_argument("--out", default="results/demo", metavar="DIR",

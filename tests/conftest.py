@@ -37,3 +37,18 @@ def reference_inflow(reference_dir: Path) -> Path:
     """The reference's inflow file ``Qin.dat``."""
     return reference_dir / "Qin.dat"
 
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory):
+    """A small Windkessel ensemble on a coarse grid (fast), shared by several test modules."""
+    import dataclasses
+
+    from hemolib import parameter_space
+    from hemolib.ensemble import run_ensemble
+    from hemolib.simulator.settings import preset
+
+    coarse = dataclasses.replace(preset("windkessel"), points_per_cm=5.0, steps_per_period=4096)
+    params = parameter_space("windkessel").sample(80, seed=21)
+    return run_ensemble("windkessel", params, store=tmp_path_factory.mktemp("small") / "store",
+                        settings=coarse, workers=2, progress=False)

@@ -81,7 +81,7 @@ def test_tree_overrides_must_name_outlets():
 @pytest.mark.parametrize("content, pattern", [
     ("", "is empty"),
     ("1.0 2.0\n" * 100, "exactly one column"),
-    ("1.0\nabc\n" * 50, "non-numeric"),
+    ("1.0\nabc\n" * 50, "one flow value .mL.s. per line"),
     ("1.0\n" * 99 + "nan\n", "non-finite value nan at sample 100"),
     ("1.0\n" * 10, "10 samples; at least 64"),
 ])

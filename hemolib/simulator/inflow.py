@@ -7,6 +7,7 @@ the built-in pulse, a one-column text file or an array.
 
 from __future__ import annotations
 
+import warnings
 from os import PathLike
 from pathlib import Path
 
@@ -58,22 +59,22 @@ def load_inflow(path: str | PathLike) -> np.ndarray:
         non-numeric or non-finite values or fewer than :data:`MIN_SAMPLES` values.
     """
     path = Path(path)
+    source = f"inflow file {str(path)!r}"
     try:
-        text = path.read_text()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # numpy warns about empty files; we raise instead
+            values = np.loadtxt(path, ndmin=2, comments="#")
     except (OSError, UnicodeDecodeError) as exc:
-        raise InflowError(f"cannot read inflow file {str(path)!r}: {exc}") from exc
-    rows = [line.split() for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
-    if not rows:
-        raise InflowError(f"inflow file {str(path)!r} is empty; it needs one flow value [mL/s] per line")
-    widths = {len(r) for r in rows}
-    if widths != {1}:
-        raise InflowError(f"inflow file {str(path)!r} must have exactly one column of flows [mL/s]; "
-                          f"found rows with {sorted(widths)} columns")
-    try:
-        values = np.array([float(r[0]) for r in rows])
+        raise InflowError(f"cannot read {source}: {exc}") from exc
     except ValueError as exc:
-        raise InflowError(f"inflow file {str(path)!r} holds a non-numeric value: {exc}") from exc
-    return check_inflow(values, source=f"inflow file {str(path)!r}")
+        raise InflowError(f"{source} must hold one flow value [mL/s] per line: {exc}") from exc
+    if values.size == 0:
+        raise InflowError(f"{source} is empty; it needs one flow value [mL/s] per line")
+    if values.shape[1] != 1:
+        raise InflowError(f"{source} must have exactly one column of flows [mL/s]; "
+                          f"found {values.shape[1]} columns")
+    values = values[:, 0]
+    return check_inflow(values, source=source)
 
 
 def check_inflow(values: np.ndarray, source: str = "inflow array") -> np.ndarray:

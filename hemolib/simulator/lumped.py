@@ -24,7 +24,7 @@ import numpy as np
 from .grid import Grid
 
 MAX_ITERATIONS = 100
-TOLERANCE = 1e-10
+TOLERANCE = 1e-8
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,9 @@ class LumpedOrbit:
 def periodic_orbit(grid: Grid, inflow: np.ndarray, admittance: np.ndarray, k: float) -> LumpedOrbit:
     """Solve the lumped model for its periodic orbit.
 
+    The vessel volume is quadratic in P, so each iteration solves the periodic
+    problem linearised at the mean pressure exactly, by FFT.
+
     Parameters
     ----------
     grid : Grid
@@ -59,24 +62,19 @@ def periodic_orbit(grid: Grid, inflow: np.ndarray, admittance: np.ndarray, k: fl
         Non-dimensional time step.
     """
     m = inflow.size
-    length = grid.ncell * grid.h
-    vol0 = grid.a0 * length
-
-    def volume(p):
-        return np.sum(vol0[:, None] * (1.0 + p[None, :] / grid.f[:, None]) ** 2, axis=0)
-
-    y_total = admittance.sum(axis=0)
-    p_mean = inflow.mean() / y_total[0].real
-    compliance = np.sum(vol0 * 2.0 * (1.0 + p_mean / grid.f) / grid.f)
-    diff = (1.0 - np.exp(-2j * np.pi * np.arange(m) / m)) / k
-    operator = compliance * diff + y_total
-    p = np.full(m, p_mean)
+    c = grid.a0 * grid.ncell * grid.h  # unstressed vessel volumes
+    # V(P) = sum_v c_v (1 + P/f_v)^2 = v0 + v1 P + v2 P^2
+    v0, v1, v2 = np.sum(c), np.sum(2.0 * c / grid.f), np.sum(c / grid.f**2)
+    y_total = admittance[:, : m // 2 + 1].sum(axis=0)
+    diff = (1.0 - np.exp(-2j * np.pi * np.arange(m // 2 + 1) / m)) / k
+    p = np.full(m, inflow.mean() / y_total[0].real)
     scale = max(1.0, np.max(np.abs(inflow)))
     for _ in range(MAX_ITERATIONS):
-        vol = volume(p)
-        residual = (vol - np.roll(vol, 1)) / k + np.fft.ifft(y_total * np.fft.fft(p)).real - inflow
+        vol = v1 * p + v2 * p * p
+        residual = (vol - np.roll(vol, 1)) / k + np.fft.irfft(y_total * np.fft.rfft(p), m) - inflow
         if np.max(np.abs(residual)) <= TOLERANCE * scale:
             break
-        p = p - np.fft.ifft(np.fft.fft(residual) / operator).real
-    outflow = np.fft.ifft(admittance * np.fft.fft(p)[None, :], axis=1).real
+        compliance = v1 + 2.0 * v2 * p.mean()  # dV/dP at the mean pressure
+        p = p - np.fft.irfft(np.fft.rfft(residual) / (compliance * diff + y_total), m)
+    outflow = np.fft.irfft(admittance[:, : m // 2 + 1] * np.fft.rfft(p)[None, :], m, axis=1)
     return LumpedOrbit(p, outflow)

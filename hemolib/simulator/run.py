@@ -16,7 +16,7 @@ from .grid import Grid, build_grid
 from .inflow import inflow_samples
 from .lumped import periodic_orbit
 from .result import SimulationResult
-from .settings import SolverSettings, preset
+from .settings import MMHG, SolverSettings, preset
 from .structured_tree import TreeParameters, structured_tree
 from .windkessel import check_windkessel, windkessel_admittance
 
@@ -222,6 +222,13 @@ def _pressure_weights(state: State, engine: CycleEngine, settings: SolverSetting
     return np.concatenate(parts)
 
 
+MIXING_STOP = 10.0
+"""Anderson mixing stops once the predicted test value of the next plain cycle is below
+this multiple of the tolerance (the prediction uses the largest pressure change of the
+state, which overestimates the change at the inlet; measured on the Windkessel test set,
+10 needs the fewest cycles)."""
+
+
 def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
                    ) -> tuple[int, list[float], bool, np.ndarray]:
     """Run cycles until the periodic test passes; ``state`` ends at the output cycle's start.
@@ -229,8 +236,9 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
     The test is the reference's: the sum over the output instants of the squared
     change of MPA inlet pressure between two consecutive cycles of the plain
     time integration is below ``settings.cycle_tolerance`` [mmHg^2]. With
-    Anderson acceleration, mixed states are used only while that change is above
-    the tolerance; the test itself is applied to two plain consecutive cycles.
+    Anderson acceleration, mixed states are used while the change of the state
+    over a cycle predicts a test value above ``MIXING_STOP`` times the tolerance;
+    the test itself is always applied to two plain consecutive cycles.
 
     Returns
     -------
@@ -247,8 +255,10 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
     mixer = None
     if settings.acceleration == "anderson":
         n_nodes = state.u.shape[1]
-        mixer = AndersonMixer(settings.anderson_memory, _pressure_weights(state, engine, settings),
+        weights = _pressure_weights(state, engine, settings)
+        mixer = AndersonMixer(settings.anderson_memory, weights,
                               valid=lambda x: bool(np.all(np.isfinite(x)) and np.all(x[:n_nodes] > 0)))
+        to_mmhg = settings.pressure_scale / MMHG
     previous = None
     continued = True  # the state is the plain image of the previous cycle's start
     sse_history: list[float] = []
@@ -263,10 +273,15 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
                 return cycle, sse_history, True, inlet
         previous = inlet
         continued = True
-        if mixer is not None and not sse < settings.cycle_tolerance:
-            x_next, continued = mixer.step(start, _pack(state, engine))
-            if not continued:
-                _unpack(x_next, state, engine)
+        if mixer is not None:
+            image = _pack(state, engine)
+            # the next plain cycle starts from ``image`` instead of ``start``: its test value
+            # is about (output instants) x (largest pressure change of the state)^2
+            change = np.max(np.abs(weights * (image - start))) * to_mmhg
+            if not settings.outputs_per_period * change**2 < MIXING_STOP * settings.cycle_tolerance:
+                x_next, continued = mixer.step(start, image)
+                if not continued:
+                    _unpack(x_next, state, engine)
     if settings.raise_on_nonconvergence:
         raise ConvergenceError(
             f"no periodic steady state within settings.max_cycles = {settings.max_cycles} cycles: "

@@ -1,0 +1,208 @@
+"""Ensemble data sets: an npz file of arrays plus a JSON manifest of provenance.
+
+``train.npz`` sits beside ``train.json``; the manifest records the model, the
+settings, the hemolib version and git commit, the design seed, sizes, timings
+and the sha256 of the npz, which :func:`load_dataset` verifies.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import DatasetError
+from .parameters import ParameterSpace, parameter_space
+
+QUANTITIES = ("pressure", "flow", "area")
+VESSELS = ("MPA", "LPA", "RPA")
+
+
+@dataclass(frozen=True, eq=False)
+class Dataset:
+    """Condensed midpoint outputs of an ensemble of simulations.
+
+    Attributes
+    ----------
+    model : str
+        ``"windkessel"`` or ``"structured-tree"``.
+    params : numpy.ndarray
+        (N, P) parameters in natural units.
+    param_names : tuple of str
+        Column names of ``params``.
+    pressure, flow, area : numpy.ndarray
+        (N, 3, 32) midpoint series of MPA, LPA and RPA [mmHg, mL/s, cm^2]; NaN
+        for failed samples.
+    t : numpy.ndarray
+        (32,) output instants into the cycle [s].
+    ok : numpy.ndarray
+        (N,) whether each sample succeeded.
+    error : numpy.ndarray
+        (N,) exception type and message of failed samples, '' otherwise.
+    cycles : numpy.ndarray
+        (N,) cycles before the output cycle (-1 for failures).
+    seconds : numpy.ndarray
+        (N,) wall time of each simulation [s].
+    manifest : dict
+        Provenance (see the module docstring).
+    """
+
+    model: str
+    params: np.ndarray
+    param_names: tuple[str, ...]
+    pressure: np.ndarray
+    flow: np.ndarray
+    area: np.ndarray
+    t: np.ndarray
+    ok: np.ndarray
+    error: np.ndarray
+    cycles: np.ndarray
+    seconds: np.ndarray
+    manifest: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.params.shape[0])
+
+    @property
+    def space(self) -> ParameterSpace:
+        """The model's parameter space."""
+        return parameter_space(self.model)
+
+    @property
+    def n_failed(self) -> int:
+        """Number of failed samples."""
+        return int(np.count_nonzero(~self.ok))
+
+    def series(self, qoi: str) -> np.ndarray:
+        """(N, 32) series of a quantity of interest such as ``"P1"``, ``"Q2"`` or ``"A3"``.
+
+        The letter is P (pressure), Q (flow) or A (area), the digit the vessel
+        (1 MPA, 2 LPA, 3 RPA).
+        """
+        quantity, vessel = parse_qoi(qoi)
+        return getattr(self, quantity)[:, vessel]
+
+    def subset(self, mask: np.ndarray) -> "Dataset":
+        """The samples selected by a boolean mask or index array."""
+        arrays = {name: getattr(self, name)[mask] for name in
+                  ("params", "pressure", "flow", "area", "ok", "error", "cycles", "seconds")}
+        return Dataset(self.model, param_names=self.param_names, t=self.t,
+                       manifest=dict(self.manifest), **arrays)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write ``path`` (npz) and its manifest (``.json`` beside it), both atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {"model": np.array(self.model), "params": self.params,
+                  "param_names": np.array(self.param_names), "t": self.t, "ok": self.ok,
+                  "error": self.error.astype(str), "cycles": self.cycles, "seconds": self.seconds}
+        arrays.update({q: getattr(self, q) for q in QUANTITIES})
+        atomic_savez(path, **arrays)
+        manifest = dict(self.manifest) | {"model": self.model, "n_samples": len(self),
+                                          "n_failed": self.n_failed, "sha256": sha256(path)}
+        atomic_write_text(manifest_path(path), json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+        return path
+
+
+def parse_qoi(qoi: str) -> tuple[str, int]:
+    """``"P1"`` -> ("pressure", 0): quantity name and vessel index of a QoI label."""
+    letters = {"P": "pressure", "Q": "flow", "A": "area"}
+    if len(qoi) != 2 or qoi[0] not in letters or qoi[1] not in "123":
+        raise DatasetError(f"unknown quantity of interest {qoi!r}; use P, Q or A followed by the "
+                           "vessel 1 (MPA), 2 (LPA) or 3 (RPA), e.g. 'P1' or 'Q3'")
+    return letters[qoi[0]], int(qoi[1]) - 1
+
+
+def manifest_path(path: str | os.PathLike) -> Path:
+    """The manifest file of a data set: the npz path with suffix ``.json``."""
+    return Path(path).with_suffix(".json")
+
+
+def load_dataset(path: str | os.PathLike) -> Dataset:
+    """Read a data set written by :meth:`Dataset.save`, verifying its checksum.
+
+    Raises
+    ------
+    DatasetError
+        If the file or its manifest is missing, unreadable, or the npz does not
+        match the sha256 recorded in the manifest.
+    """
+    path = Path(path)
+    mpath = manifest_path(path)
+    if not path.is_file():
+        raise DatasetError(f"no data set at {str(path)!r}; create it with "
+                           "`python -m hemolib ensemble ... --out` or `make data`")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"cannot read the manifest {str(mpath)!r} of {str(path)!r}: {exc}") from exc
+    digest = sha256(path)
+    if manifest.get("sha256") != digest:
+        raise DatasetError(f"{str(path)!r} is corrupted or was modified: its sha256 {digest} does not "
+                           f"match {manifest.get('sha256')} in {str(mpath)!r}; regenerate it")
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"cannot read {str(path)!r}: {exc}") from exc
+    return Dataset(
+        model=str(arrays["model"]), params=arrays["params"],
+        param_names=tuple(str(n) for n in arrays["param_names"]),
+        pressure=arrays["pressure"], flow=arrays["flow"], area=arrays["area"], t=arrays["t"],
+        ok=arrays["ok"], error=arrays["error"], cycles=arrays["cycles"], seconds=arrays["seconds"],
+        manifest=manifest)
+
+
+def sha256(path: str | os.PathLike) -> str:
+    """Hex sha256 digest of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def atomic_savez(path: str | os.PathLike, **arrays: np.ndarray) -> None:
+    """``numpy.savez_compressed`` to a temporary file in the same folder, then rename."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to a temporary file in the same folder, then rename."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def git_commit() -> str | None:
+    """The git commit of the hemolib source tree (``+dirty`` if modified), or None."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "hemolib"], cwd=root,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+dirty" if dirty else "")

@@ -1,0 +1,324 @@
+"""PCA-PCE emulators of the simulator's time series.
+
+Each output series Y (N samples x T instants) is reduced by a centred,
+unscaled PCA to its first few principal-component scores, and each score is
+expanded in an orthonormal Legendre polynomial chaos of total degree <= d in
+the PCE coordinates theta' (ln k1, k2, ln k3, ...) mapped to [-1, 1]^P,
+fitted by ordinary least squares:
+
+    M(t; theta') = mu(t) + sum_q c_q(theta') eta_q(t),
+    c_q(theta') = sum_alpha z_{q,alpha} Psi_alpha(u(theta')).
+
+:class:`PCAPCE` follows scikit-learn conventions (``fit`` returns ``self``,
+fitted attributes end in ``_``). :func:`fit_emulators` builds one emulator per
+quantity of interest of a data set and predicts them together from one shared
+evaluation of the basis.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Iterator, Sequence
+
+import numpy as np
+import scipy.linalg
+from sklearn.base import BaseEstimator
+
+from .datasets import Dataset, parse_qoi
+from .errors import DatasetError, ParameterError
+from .parameters import ParameterSpace
+from .polynomials import TensorBasis
+
+DEFAULT_OUTPUTS = ("P1", "Q2", "Q3", "A2", "A3")
+ALL_OUTPUTS = tuple(f"{q}{v}" for q in "PQA" for v in "123")
+
+PULSE_PRESSURE_MIN = 6.0
+"""Training filter of the structured tree: minimum MPA midpoint pulse pressure [mmHg]."""
+PRESSURE_MAX = 100.0
+"""Training filter of the structured tree: maximum MPA midpoint pressure [mmHg]."""
+
+
+class PCAPCE(BaseEstimator):
+    """PCA of a time series plus a polynomial chaos expansion of each retained score.
+
+    Parameters
+    ----------
+    space : ParameterSpace
+        The model's parameter space (bounds and log scaling).
+    n_components : int
+        Principal components kept.
+    degree : int
+        Total degree of the Legendre expansion.
+
+    Attributes
+    ----------
+    mean_ : numpy.ndarray
+        (T,) training mean of the series.
+    components_ : numpy.ndarray
+        (n_components, T) unit principal directions eta_q (largest-magnitude entry positive).
+    explained_variance_ratio_ : numpy.ndarray
+        (n_components,) fraction of the total variance of each component.
+    score_variance_ : numpy.ndarray
+        (n_components,) sample variance (N-1) of the training scores.
+    output_variance_ : numpy.ndarray
+        (T,) sample variance (N-1) of the training series per instant.
+    coefficients_ : numpy.ndarray
+        (n_components, K) PCE coefficients z_{q, alpha}.
+    multi_indices_ : numpy.ndarray
+        (K, P) multi-indices alpha (chaospy's order; row 0 is the constant).
+    n_train_ : int
+        Number of training samples.
+    loo_error_ : numpy.ndarray
+        (n_components,) closed-form leave-one-out error of each score's fit
+        (PCA held fixed): sum of squared LOO residuals over the sum of squared
+        deviations of the score.
+
+    Examples
+    --------
+    >>> from hemolib import parameter_space
+    >>> space = parameter_space("structured-tree")
+    >>> x = space.sample(200, seed=0)
+    >>> t = np.linspace(0, 1, 8)
+    >>> y = np.log(x[:, :1]) * np.sin(t) + x[:, 3:4] * t
+    >>> model = PCAPCE(space, n_components=2, degree=2).fit(x, y)
+    >>> bool(np.allclose(model.predict(x[:3]), y[:3]))
+    True
+    """
+
+    def __init__(self, space: ParameterSpace, n_components: int = 5, degree: int = 5) -> None:
+        self.space = space
+        self.n_components = n_components
+        self.degree = degree
+
+    # fitting ---------------------------------------------------------------------
+
+    def fit(self, params: np.ndarray, Y: np.ndarray) -> "PCAPCE":
+        """Fit to parameters ``params`` (N, P) in natural units and series ``Y`` (N, T)."""
+        basis = self._basis()
+        psi = basis.evaluate(self._unit(params))
+        return self._fit_basis(psi, np.asarray(Y, dtype=float))
+
+    def _fit_basis(self, psi: np.ndarray, Y: np.ndarray,
+                   solver: "LeastSquares | None" = None) -> "PCAPCE":
+        n, k = psi.shape
+        if Y.ndim != 2 or Y.shape[0] != n:
+            raise DatasetError(f"Y must have shape (N, T) with N = {n} samples, got {Y.shape}")
+        if not np.all(np.isfinite(Y)):
+            raise DatasetError("Y holds non-finite values; drop failed samples before fitting")
+        if n <= k:
+            raise DatasetError(f"{n} training samples cannot determine {k} PCE coefficients; "
+                               "use more samples or a lower degree")
+        if not 1 <= self.n_components <= min(Y.shape):
+            raise DatasetError(f"n_components = {self.n_components} must be in 1..{min(Y.shape)}")
+        self.mean_ = Y.mean(axis=0)
+        centred = Y - self.mean_
+        _, sing, vt = np.linalg.svd(centred, full_matrices=False)
+        signs = np.sign(vt[np.arange(vt.shape[0]), np.argmax(np.abs(vt), axis=1)])
+        vt *= signs[:, None]
+        q = self.n_components
+        self.components_ = vt[:q]
+        self.explained_variance_ratio_ = sing[:q] ** 2 / np.sum(sing**2)
+        self.output_variance_ = Y.var(axis=0, ddof=1)
+        scores = centred @ self.components_.T
+        self.score_variance_ = scores.var(axis=0, ddof=1)
+        solver = solver or LeastSquares(psi)
+        coef, loo = solver.solve(scores)
+        self.coefficients_ = coef.T
+        self.loo_error_ = np.sum(loo**2, axis=0) / np.sum((scores - scores.mean(axis=0)) ** 2, axis=0)
+        self.multi_indices_ = self._basis().indices
+        self.n_train_ = n
+        return self
+
+    # evaluation ------------------------------------------------------------------
+
+    def predict(self, params: np.ndarray) -> np.ndarray:
+        """Emulated series (n, T) at parameters (n, P) in natural units."""
+        return self.series(self.predict_scores(params))
+
+    def predict_scores(self, params: np.ndarray) -> np.ndarray:
+        """Emulated principal-component scores (n, n_components)."""
+        return self._basis().project(self._unit(params), self.coefficients_.T)
+
+    def series(self, scores: np.ndarray) -> np.ndarray:
+        """Series (n, T) from principal-component scores (n, n_components)."""
+        return self.mean_ + scores @ self.components_
+
+    def jacobian(self, params: np.ndarray) -> np.ndarray:
+        """d(series)/d(theta') as (n, T, P) at parameters (n, P) in natural units."""
+        _, grad = self._basis().gradient(self._unit(params))
+        return self.jacobian_from_basis(grad)
+
+    def jacobian_from_basis(self, grad: np.ndarray) -> np.ndarray:
+        """Jacobian (n, T, P) from basis gradients ``grad`` (n, K, P) with respect to u."""
+        du_dtheta = 2.0 / np.diff(self.space.theta_bounds, axis=1)[:, 0]
+        dscores = np.einsum("qk,nkp->nqp", self.coefficients_, grad) * du_dtheta
+        return np.einsum("qt,nqp->ntp", self.components_, dscores)
+
+    # helpers ---------------------------------------------------------------------
+
+    def _basis(self) -> TensorBasis:
+        return _basis(self.space.dim, self.degree)
+
+    def _unit(self, params: np.ndarray) -> np.ndarray:
+        params = np.atleast_2d(np.asarray(params, dtype=float))
+        if params.shape[1] != self.space.dim:
+            raise ParameterError(f"expected {self.space.dim} parameters ({', '.join(self.space.names)})"
+                                 f" per row, got shape {params.shape}")
+        return self.space.to_unit(params)
+
+
+class LeastSquares:
+    """Ordinary least squares with a fixed design matrix.
+
+    The normal equations are solved by Cholesky factorisation followed by one
+    step of iterative refinement, which recovers the accuracy of a QR solution
+    for the well-conditioned orthonormal bases used here at a fraction of its
+    cost (a QR of 2500 x 2002 takes several seconds).
+
+    Parameters
+    ----------
+    psi : numpy.ndarray
+        (N, K) design matrix (basis values at the training points), N > K.
+    """
+
+    def __init__(self, psi: np.ndarray) -> None:
+        self.psi = psi
+        try:
+            self._factor = scipy.linalg.cho_factor(psi.T @ psi, lower=True)
+        except np.linalg.LinAlgError:
+            raise DatasetError("the training design is rank deficient for this basis; use more "
+                               "(distinct) samples or a lower degree") from None
+        whitened = scipy.linalg.solve_triangular(self._factor[0], psi.T, lower=True)
+        self.leverage = np.sum(whitened**2, axis=0)  # diagonal of the hat matrix
+
+    def solve(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Coefficients (K, m) for right-hand sides ``y`` (N, m), and the
+        leave-one-out residuals e_i/(1 - h_ii) (N, m)."""
+        coef = scipy.linalg.cho_solve(self._factor, self.psi.T @ y)
+        residual = y - self.psi @ coef
+        coef += scipy.linalg.cho_solve(self._factor, self.psi.T @ residual)
+        residual = y - self.psi @ coef
+        return coef, residual / (1.0 - self.leverage)[:, None]
+
+
+_BASES: dict[tuple[int, int], TensorBasis] = {}
+
+
+def _basis(dim: int, degree: int) -> TensorBasis:
+    """A shared :class:`TensorBasis` per (dim, degree)."""
+    key = (dim, degree)
+    if key not in _BASES:
+        _BASES[key] = TensorBasis(dim, degree)
+    return _BASES[key]
+
+
+def training_mask(dataset: Dataset, training_filter: str | None = "default") -> np.ndarray:
+    """Samples used for training: successful ones, filtered as the study did.
+
+    ``"default"``: no filter for the Windkessel model; for the structured tree,
+    drop samples whose MPA midpoint pulse pressure is below
+    :data:`PULSE_PRESSURE_MIN` or whose MPA maximum exceeds :data:`PRESSURE_MAX`.
+    ``None``: all successful samples.
+    """
+    mask = dataset.ok.copy()
+    if training_filter is None or (training_filter == "default" and dataset.model == "windkessel"):
+        return mask
+    if training_filter != "default":
+        raise DatasetError(f"unknown training_filter {training_filter!r}; use 'default' or None")
+    mpa = dataset.pressure[:, 0]
+    with np.errstate(invalid="ignore"):
+        keep = (np.ptp(mpa, axis=1) >= PULSE_PRESSURE_MIN) & (mpa.max(axis=1) <= PRESSURE_MAX)
+    return mask & keep
+
+
+class EmulatorSet(Mapping):
+    """One fitted :class:`PCAPCE` per quantity of interest, sharing a basis.
+
+    Behaves as a read-only mapping QoI name -> emulator.
+
+    Attributes
+    ----------
+    space : ParameterSpace
+        The parameter space.
+    n_train : int
+        Training samples used.
+    training_filter : str or None
+        The filter applied.
+    """
+
+    def __init__(self, space: ParameterSpace, emulators: dict[str, PCAPCE], n_train: int,
+                 training_filter: str | None) -> None:
+        self.space = space
+        self._emulators = dict(emulators)
+        self.n_train = n_train
+        self.training_filter = training_filter
+        first = next(iter(self._emulators.values()))
+        self._basis = first._basis()
+        self._stacks: dict[tuple[str, ...], np.ndarray] = {}
+
+    def __getitem__(self, qoi: str) -> PCAPCE:
+        return self._emulators[qoi]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._emulators)
+
+    def __len__(self) -> int:
+        return len(self._emulators)
+
+    def predict(self, params: np.ndarray, outputs: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        """{qoi: (n, T)} series at parameters (n, P), from one pass over the basis."""
+        names = list(outputs or self)
+        scores = self._basis.project(self.space.to_unit(np.atleast_2d(params)),
+                                     self._stacked(names))
+        return {q: self._emulators[q].series(s)
+                for q, s in zip(names, np.split(scores, len(names), axis=1))}
+
+    def jacobian(self, params: np.ndarray, outputs: Sequence[str] | None = None
+                 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Series {qoi: (n, T)} and Jacobians {qoi: (n, T, P)} from one basis evaluation."""
+        psi, grad = self._basis.gradient(self.space.to_unit(np.atleast_2d(params)))
+        names = list(outputs or self)
+        values = {q: self._emulators[q].series(psi @ self._emulators[q].coefficients_.T)
+                  for q in names}
+        jacobians = {q: self._emulators[q].jacobian_from_basis(grad) for q in names}
+        return values, jacobians
+
+    def _stacked(self, names: Sequence[str]) -> np.ndarray:
+        """(K, sum of components) coefficients of the named emulators, side by side."""
+        key = tuple(names)
+        if key not in self._stacks:
+            self._stacks[key] = np.ascontiguousarray(
+                np.concatenate([self._emulators[q].coefficients_.T for q in names], axis=1))
+        return self._stacks[key]
+
+
+def fit_emulators(dataset: Dataset, outputs: Sequence[str] = DEFAULT_OUTPUTS,
+                  training_filter: str | None = "default", n_components: int = 5,
+                  degree: int = 5) -> EmulatorSet:
+    """Fit one PCA-PCE emulator per quantity of interest of a data set.
+
+    Parameters
+    ----------
+    dataset : Dataset
+        Training ensemble; failed samples are always dropped.
+    outputs : sequence of str
+        Quantities of interest, e.g. ``("P1", "Q2", "A3")`` (P/Q/A, vessel 1-3).
+    training_filter : {"default", None}
+        See :func:`training_mask`.
+    n_components, degree : int
+        Passed to :class:`PCAPCE`.
+    """
+    unknown = [q for q in outputs if q not in ALL_OUTPUTS]
+    if unknown:
+        raise DatasetError(f"unknown outputs {unknown}; choose from {ALL_OUTPUTS}")
+    mask = training_mask(dataset, training_filter)
+    space = dataset.space
+    params = dataset.params[mask]
+    psi = _basis(space.dim, degree).evaluate(space.to_unit(params))
+    solver = LeastSquares(psi)
+    emulators = {}
+    for qoi in outputs:
+        quantity, vessel = parse_qoi(qoi)
+        series = getattr(dataset, quantity)[mask, vessel]
+        emulators[qoi] = PCAPCE(space, n_components, degree)._fit_basis(psi, series, solver)
+    return EmulatorSet(space, emulators, int(mask.sum()), training_filter)

@@ -1,0 +1,213 @@
+"""Fast evaluation of tensor-product orthonormal Legendre bases.
+
+The basis of a polynomial chaos expansion of total degree <= d in P variables
+is Psi_alpha(u) = prod_i psi_{alpha_i}(u_i) with psi_n(u) = sqrt(2n+1) P_n(u),
+orthonormal for the uniform distribution on [-1, 1]. The multi-indices alpha
+come from chaospy, in chaospy's graded reverse-lexicographic order, so the
+columns match ``chaospy.generate_expansion(d, dist, normed=True)``.
+
+Evaluating chaospy's polynomial objects is far too slow for the analyses
+(seconds per thousand points). Here the products are built along a prefix
+tree of the multi-indices: the partial product over the first j variables
+is shared by every term with the same first j exponents, which needs about a
+quarter of the multiplications of term-by-term products. Values are built in
+numba for blocks of points, the points innermost so that the loops vectorise;
+contractions with coefficients are BLAS products per block. Gradients, needed
+at few points at a time, come from a numba loop over the same tree.
+"""
+
+from __future__ import annotations
+
+import chaospy
+import numpy as np
+from numba import njit
+from threadpoolctl import threadpool_limits
+
+
+def multi_indices(dim: int, degree: int) -> np.ndarray:
+    """(K, dim) exponents of the total-degree basis, in chaospy's order."""
+    return np.asarray(chaospy.glexindex(start=0, stop=degree + 1, dimensions=dim, graded=True,
+                                        reverse=True, cross_truncation=1.0), dtype=np.int64)
+
+
+def legendre(u: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal Legendre values and derivatives up to ``degree``.
+
+    Parameters
+    ----------
+    u : numpy.ndarray
+        Points in [-1, 1], any shape S.
+
+    Returns
+    -------
+    values, derivatives : numpy.ndarray
+        Shape S + (degree + 1,): psi_n(u) and psi_n'(u), n = 0..degree.
+    """
+    u = np.asarray(u, dtype=float)
+    p = np.zeros(u.shape + (degree + 1,))
+    dp = np.zeros_like(p)
+    p[..., 0] = 1.0
+    if degree >= 1:
+        p[..., 1] = u
+        dp[..., 1] = 1.0
+    for n in range(1, degree):
+        # (n+1) P_{n+1} = (2n+1) u P_n - n P_{n-1};  P'_{n+1} = P'_{n-1} + (2n+1) P_n
+        p[..., n + 1] = ((2 * n + 1) * u * p[..., n] - n * p[..., n - 1]) / (n + 1)
+        dp[..., n + 1] = dp[..., n - 1] + (2 * n + 1) * p[..., n]
+    norm = np.sqrt(2.0 * np.arange(degree + 1) + 1.0)
+    return p * norm, dp * norm
+
+
+class TensorBasis:
+    """A total-degree orthonormal Legendre basis with fast evaluation.
+
+    Parameters
+    ----------
+    dim : int
+        Number of variables P.
+    degree : int
+        Total degree d.
+
+    Attributes
+    ----------
+    indices : numpy.ndarray
+        (K, P) multi-indices in chaospy's order.
+    """
+
+    def __init__(self, dim: int, degree: int) -> None:
+        self.dim = dim
+        self.degree = degree
+        self.indices = multi_indices(dim, degree)
+        self._tree = _prefix_tree(self.indices)
+        # the terms are the last level of the tree: term t is row _position[t] there
+        self._first_leaf = int(self._tree[3].min())
+        self._position = self._tree[3] - self._first_leaf
+        self._term = np.argsort(self._position)
+
+    @property
+    def size(self) -> int:
+        """Number of basis functions K."""
+        return int(self.indices.shape[0])
+
+    CHUNK = 512
+    """Points per chunk of :meth:`project` (bounds its memory)."""
+
+    def evaluate(self, u: np.ndarray) -> np.ndarray:
+        """(n, K) basis values at points ``u`` (n, P) in [-1, 1]^P."""
+        values = self._values(u)
+        out = np.empty((self.size, values.shape[2]))
+        self._sorted(values, out)
+        return out[self._position].T
+
+    def project(self, u: np.ndarray, coef: np.ndarray) -> np.ndarray:
+        """``evaluate(u) @ coef`` (n, m) for coefficients ``coef`` (K, m), chunk by chunk."""
+        values = self._values(u)
+        n = values.shape[2]
+        coef_sorted = np.ascontiguousarray(np.asarray(coef, dtype=float)[self._term].T)
+        out = np.empty((coef_sorted.shape[0], n))
+        buffer = np.empty((self.size, min(self.CHUNK, n)))
+        # multi-threaded BLAS is several times slower than one thread at these shapes
+        with threadpool_limits(limits=1, user_api="blas"):
+            for i in range(0, n, self.CHUNK):
+                chunk = values[:, :, i: i + self.CHUNK]
+                width = chunk.shape[2]
+                self._sorted(np.ascontiguousarray(chunk), buffer[:, :width])
+                np.matmul(coef_sorted, buffer[:, :width], out=out[:, i: i + width])
+        return out.T
+
+    def _sorted(self, values: np.ndarray, out: np.ndarray) -> None:
+        parent, var, deg, _ = self._tree
+        _sorted_values(values, parent, var, deg, self._first_leaf, out)
+
+    def gradient(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Basis values (n, K) and their gradients (n, K, P) with respect to u."""
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        values, derivatives = legendre(u, self.degree)
+        parent, var, deg, leaf = self._tree
+        return _evaluate_gradient(values, derivatives, parent, var, deg, leaf)
+
+    def _values(self, u: np.ndarray) -> np.ndarray:
+        """One-dimensional values (P, d+1, n) at points ``u`` (n, P)."""
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        if u.shape[1] != self.dim:
+            raise ValueError(f"points must have {self.dim} coordinates, got shape {u.shape}")
+        values, _ = legendre(u.T, self.degree)  # (P, n, d+1)
+        return np.ascontiguousarray(values.transpose(0, 2, 1))
+
+
+def _prefix_tree(indices: np.ndarray):
+    """Flatten the prefix tree of the multi-indices.
+
+    Node j (j >= 1) is the prefix (alpha_0..alpha_v) with v = ``var[j]`` and
+    alpha_v = ``deg[j]``; its parent is the prefix one variable shorter (node 0
+    is the empty prefix). Parents come before their children; ``leaf[k]`` is
+    the node of term k.
+    """
+    rows = [tuple(r) for r in indices.tolist()]
+    ids: dict[tuple, int] = {(): 0}
+    parent, var, deg = [0], [-1], [0]
+    for v in range(indices.shape[1]):
+        for prefix in sorted({r[: v + 1] for r in rows}):
+            ids[prefix] = len(parent)
+            parent.append(ids[prefix[:-1]])
+            var.append(v)
+            deg.append(prefix[-1])
+    leaf = np.array([ids[r] for r in rows], dtype=np.int64)
+    return (np.array(parent, dtype=np.int64), np.array(var, dtype=np.int64),
+            np.array(deg, dtype=np.int64), leaf)
+
+
+BLOCK = 64
+"""Points whose partial products are built together (they stay in the L2 cache)."""
+
+
+@njit(cache=True, error_model="numpy")
+def _sorted_values(values, parent, var, deg, first_leaf, result):
+    """Basis values into ``result`` (K, n), in tree order (the last level of the prefix tree).
+
+    ``values`` (P, d+1, n) holds the one-dimensional values. The partial
+    products are built for blocks of points with the points innermost, so that
+    the loops vectorise; the cost is dominated by the per-node overhead, which
+    the block width amortises.
+    """
+    n = values.shape[2]
+    k = parent.size - first_leaf
+    node = np.empty((parent.size, BLOCK))
+    for start in range(0, n, BLOCK):
+        width = min(BLOCK, n - start)
+        for i in range(width):
+            node[0, i] = 1.0
+        for j in range(1, parent.size):
+            p, v, e = parent[j], var[j], deg[j]
+            if p < 0 or v < 0 or e < 0:  # never: tells the compiler the rows exist, so it vectorises
+                continue
+            for i in range(width):
+                node[j, i] = node[p, i] * values[v, e, start + i]
+        if start < 0 or first_leaf < 0:  # never: see above
+            continue
+        for t in range(k):
+            for i in range(width):
+                result[t, start + i] = node[first_leaf + t, i]
+
+
+@njit(cache=True)
+def _evaluate_gradient(values, derivatives, parent, var, deg, leaf):
+    n, dim = values.shape[0], values.shape[1]
+    out = np.empty((n, leaf.size))
+    grad = np.empty((n, leaf.size, dim))
+    node = np.empty(parent.size)
+    dnode = np.zeros((parent.size, dim))
+    for i in range(n):
+        node[0] = 1.0
+        for j in range(1, parent.size):
+            p, v = parent[j], var[j]
+            factor = values[i, v, deg[j]]
+            node[j] = node[p] * factor
+            for w in range(v):
+                dnode[j, w] = dnode[p, w] * factor
+            dnode[j, v] = node[p] * derivatives[i, v, deg[j]]
+        for t in range(leaf.size):
+            out[i, t] = node[leaf[t]]
+            for w in range(dim):
+                grad[i, t, w] = dnode[leaf[t], w]
+    return out, grad

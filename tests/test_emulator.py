@@ -1,0 +1,158 @@
+"""The PCA-PCE emulator: basis, fit, prediction, Jacobian and leave-one-out errors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import chaospy
+import numpy as np
+import pytest
+
+from hemolib import parameter_space
+from hemolib.emulator import PCAPCE, LeastSquares, fit_emulators, training_mask
+from hemolib.polynomials import TensorBasis, legendre
+
+
+@pytest.mark.parametrize("dim, degree", [(3, 4), (7, 5), (9, 5)])
+def test_basis_equals_chaospy(dim, degree):
+    u = np.random.default_rng(dim).uniform(-1, 1, (40, dim))
+    basis = TensorBasis(dim, degree)
+    dist = chaospy.J(*[chaospy.Uniform(-1, 1) for _ in range(dim)])
+    expansion = chaospy.generate_expansion(degree, dist, normed=True)
+    reference = np.asarray(expansion(*u.T)).T
+    assert basis.size == len(expansion)
+    np.testing.assert_allclose(basis.evaluate(u), reference, rtol=0, atol=1e-10)
+    coef = np.random.default_rng(1).normal(size=(basis.size, 3))
+    np.testing.assert_allclose(basis.project(u, coef), reference @ coef, rtol=1e-10, atol=1e-10)
+
+
+def test_basis_is_orthonormal():
+    """E[Psi_a Psi_b] = delta_ab under the uniform distribution (Gauss-Legendre quadrature)."""
+    x, w = np.polynomial.legendre.leggauss(6)
+    grid = np.stack(np.meshgrid(x, x, x, indexing="ij"), -1).reshape(-1, 3)
+    weights = np.prod(np.stack(np.meshgrid(w, w, w, indexing="ij"), -1).reshape(-1, 3), axis=1) / 8
+    psi = TensorBasis(3, 5).evaluate(grid)
+    np.testing.assert_allclose(psi.T @ (psi * weights[:, None]), np.eye(psi.shape[1]), atol=1e-12)
+
+
+def test_legendre_derivative_matches_finite_differences():
+    u = np.linspace(-0.9, 0.9, 7)
+    _, d = legendre(u, 5)
+    h = 1e-6
+    fd = (legendre(u + h, 5)[0] - legendre(u - h, 5)[0]) / (2 * h)
+    np.testing.assert_allclose(d, fd, atol=1e-7)
+
+
+def test_gradient_matches_finite_differences():
+    basis = TensorBasis(4, 3)
+    u = np.random.default_rng(3).uniform(-0.9, 0.9, (5, 4))
+    values, grad = basis.gradient(u)
+    np.testing.assert_allclose(values, basis.evaluate(u), atol=1e-14)
+    h = 1e-6
+    for p in range(4):
+        e = np.zeros(4)
+        e[p] = h
+        fd = (basis.evaluate(u + e) - basis.evaluate(u - e)) / (2 * h)
+        np.testing.assert_allclose(grad[:, :, p], fd, atol=1e-7)
+
+
+@pytest.fixture(scope="module")
+def polynomial_problem():
+    """Series that are exact degree-3 polynomials of theta' with rank-2 time structure."""
+    space = parameter_space("structured-tree")
+    x = space.sample(300, seed=4)
+    u = space.to_unit(x)
+    t = np.linspace(0, 1, 20)
+    a = 1 + u[:, 0] ** 2 * u[:, 3] - 0.5 * u[:, 6]
+    b = u[:, 1] * u[:, 2] + 0.3 * u[:, 4] ** 3
+    y = np.outer(a, np.sin(2 * t)) + np.outer(b, t**2)
+    return space, x, y
+
+
+def test_known_polynomial_reproduced_exactly(polynomial_problem):
+    space, x, y = polynomial_problem
+    model = PCAPCE(space, n_components=2, degree=3).fit(x, y)
+    x_new = space.sample(50, seed=9)
+    u = space.to_unit(x_new)
+    t = np.linspace(0, 1, 20)
+    exact = np.outer(1 + u[:, 0] ** 2 * u[:, 3] - 0.5 * u[:, 6], np.sin(2 * t)) \
+        + np.outer(u[:, 1] * u[:, 2] + 0.3 * u[:, 4] ** 3, t**2)
+    np.testing.assert_allclose(model.predict(x_new), exact, atol=1e-10)
+    assert model.explained_variance_ratio_.sum() == pytest.approx(1.0, abs=1e-12)
+    assert np.all(model.loo_error_ < 1e-20)
+    assert model.multi_indices_.shape == (120, 7) and model.coefficients_.shape == (2, 120)
+    assert model.n_train_ == 300
+
+
+def test_jacobian_matches_finite_differences(polynomial_problem):
+    space, x, y = polynomial_problem
+    model = PCAPCE(space, n_components=2, degree=3).fit(x, y)
+    point = x[:2]
+    jac = model.jacobian(point)
+    theta = space.to_theta(point)
+    h = 1e-6
+    for p in range(space.dim):
+        e = np.zeros(space.dim)
+        e[p] = h
+        fd = (model.predict(space.from_theta(theta + e)) - model.predict(space.from_theta(theta - e))) / (2 * h)
+        np.testing.assert_allclose(jac[:, :, p], fd, rtol=1e-5, atol=1e-8)
+
+
+def test_pca_attributes():
+    space = parameter_space("windkessel")
+    x = space.sample(400, seed=2)
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=(400, 12)) * np.linspace(3, 0.1, 12)
+    model = PCAPCE(space, n_components=3, degree=1).fit(x, y)
+    np.testing.assert_allclose(model.mean_, y.mean(axis=0))
+    np.testing.assert_allclose(model.components_ @ model.components_.T, np.eye(3), atol=1e-12)
+    scores = (y - y.mean(axis=0)) @ model.components_.T
+    np.testing.assert_allclose(model.score_variance_, scores.var(axis=0, ddof=1))
+    np.testing.assert_allclose(model.output_variance_, y.var(axis=0, ddof=1))
+    big = np.abs(model.components_).argmax(axis=1)
+    assert np.all(model.components_[np.arange(3), big] > 0)
+    total = np.linalg.svd(y - y.mean(axis=0), compute_uv=False) ** 2
+    np.testing.assert_allclose(model.explained_variance_ratio_, total[:3] / total.sum())
+
+
+def test_loo_error_matches_explicit_refits():
+    space = parameter_space("structured-tree")
+    x = space.sample(60, seed=5)
+    rng = np.random.default_rng(1)
+    y = np.outer(np.log(x[:, 0]) + rng.normal(size=60) * 0.3, np.ones(4)) + rng.normal(size=(60, 4))
+    model = PCAPCE(space, n_components=2, degree=2).fit(x, y)
+    scores = (y - model.mean_) @ model.components_.T
+    psi = TensorBasis(7, 2).evaluate(space.to_unit(x))
+    loo = np.zeros_like(scores)
+    for i in range(60):
+        keep = np.arange(60) != i
+        coef, *_ = np.linalg.lstsq(psi[keep], scores[keep], rcond=None)
+        loo[i] = scores[i] - psi[i] @ coef
+    expected = np.sum(loo**2, axis=0) / np.sum((scores - scores.mean(axis=0)) ** 2, axis=0)
+    np.testing.assert_allclose(model.loo_error_, expected, rtol=1e-8)
+
+
+def test_least_squares_matches_numpy():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(80, 30))
+    y = rng.normal(size=(80, 2))
+    coef, _ = LeastSquares(a).solve(y)
+    np.testing.assert_allclose(coef, np.linalg.lstsq(a, y, rcond=None)[0], rtol=1e-10, atol=1e-12)
+
+
+def test_fit_emulators_and_filter(small_dataset):
+    ds = small_dataset
+    emulators = fit_emulators(ds, outputs=("P1", "Q3"), degree=2)
+    assert set(emulators) == {"P1", "Q3"} and emulators.n_train == int(ds.ok.sum())
+    joint = emulators.predict(ds.params[:4])
+    for qoi in ("P1", "Q3"):
+        np.testing.assert_allclose(joint[qoi], emulators[qoi].predict(ds.params[:4]), rtol=1e-12)
+    values, jac = emulators.jacobian(ds.params[:1])
+    np.testing.assert_allclose(values["P1"], joint["P1"][:1], rtol=1e-12)
+    np.testing.assert_allclose(jac["Q3"], emulators["Q3"].jacobian(ds.params[:1]), rtol=1e-12)
+    # the structured-tree filter: pulse pressure >= 6 mmHg and maximum <= 100 mmHg
+    tree = dataclasses.replace(ds, model="structured-tree")
+    mpa = ds.pressure[:, 0]
+    expected = ds.ok & (np.ptp(mpa, axis=1) >= 6) & (mpa.max(axis=1) <= 100)
+    np.testing.assert_array_equal(training_mask(tree), expected)
+    np.testing.assert_array_equal(training_mask(tree, None), ds.ok)
