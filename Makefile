@@ -14,11 +14,15 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# the main job: the full notebook pipeline on the shipped data
 run: $(STAMP)
-	$(PY) -m hemolib demo --out results/demo
+	$(PY) -m hemolib run
 
+# unit tests, then the quick pipeline, whose executed notebooks nbval re-runs and checks
 test: $(STAMP)
 	$(PY) -m pytest -n 2
+	$(PY) -m hemolib run --quick --results results/quick
+	$(PY) -m pytest -p no:xdist -p no:cacheprovider --nbval-lax results/quick
 
 benchmark: $(STAMP)
 	$(PY) benchmarks/simulator_speed.py

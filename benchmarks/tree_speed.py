@@ -17,18 +17,16 @@ from __future__ import annotations
 
 import argparse
 import functools
-import math
 import os
 import sys
-import time
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from timing import best_time  # noqa: E402
 from tree_baseline import tree_impedance_numpy  # noqa: E402
 
 from hemolib.simulator.settings import preset  # noqa: E402
@@ -36,16 +34,6 @@ from hemolib.simulator.structured_tree import TreeParameters, tree_impedance  # 
 
 ROOT_RADII = {"LPA": 0.9, "RPA": 1.1}
 """Tree root radii [cm]: the outlet radii of the LPA and the RPA."""
-
-
-def best_time(function: Callable[[], np.ndarray], repeats: int) -> tuple[float, np.ndarray]:
-    """Shortest wall time [s] of ``repeats`` calls and the result of the last call."""
-    best = math.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = function()
-        best = min(best, time.perf_counter() - start)
-    return best, result
 
 
 def main() -> None:

@@ -7,6 +7,8 @@ simulate
 ensemble
     A Latin-hypercube design simulated in parallel (local processes or a Dask
     cluster), resumable, written as a data set (npz + JSON manifest).
+run
+    Execute the analysis notebooks headlessly (papermill) into results/.
 demo
     Simulate both models at a typical parameter set, print a summary and
     write a figure.
@@ -110,6 +112,16 @@ def cmd_ensemble(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from .pipeline import RESULTS, run_pipeline
+
+    start = time.perf_counter()
+    only = args.only.split(",") if args.only else None
+    executed = run_pipeline(only=only, quick=args.quick, results=Path(args.results or RESULTS))
+    print(f"{len(executed)} notebook(s) executed in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .plotting import plot_waveforms
 
@@ -175,6 +187,16 @@ def build_parser() -> argparse.ArgumentParser:
     ens.add_argument("--inflow", metavar="FILE", help="inflow file [mL/s] (default: built-in pulse)")
     ens.add_argument("--quiet", action="store_true", help="no progress bar")
     ens.set_defaults(func=cmd_ensemble)
+
+    run = sub.add_parser(
+        "run", help="execute the analysis notebooks into results/",
+        description="Execute the notebooks in notebooks/ in order with papermill; each writes its "
+                    "executed copy, figures and summary.json to results/<notebook>/.")
+    run.add_argument("--quick", action="store_true",
+                     help="small settings (fewer training samples, lower degree, fewer points)")
+    run.add_argument("--only", metavar="01,02", help="comma-separated notebook numbers or names")
+    run.add_argument("--results", metavar="DIR", help="output root (default: results/)")
+    run.set_defaults(func=cmd_run)
 
     demo = sub.add_parser("demo", help="simulate both models once, print a summary, write a figure")
     demo.add_argument("--out", default="results/demo", metavar="DIR",

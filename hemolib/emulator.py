@@ -322,3 +322,24 @@ def fit_emulators(dataset: Dataset, outputs: Sequence[str] = DEFAULT_OUTPUTS,
         series = getattr(dataset, quantity)[mask, vessel]
         emulators[qoi] = PCAPCE(space, n_components, degree)._fit_basis(psi, series, solver)
     return EmulatorSet(space, emulators, int(mask.sum()), training_filter)
+
+
+def msre(emulators: EmulatorSet, dataset: Dataset, outputs: Sequence[str] | None = None
+         ) -> dict[str, np.ndarray]:
+    """Mean squared relative error of each emulator on each successful sample.
+
+    MSRE_i = mean over the instants of ((Y_i(t) - M_i(t)) / max_t Y_i(t))^2.
+
+    Returns
+    -------
+    dict
+        {qoi: (n_ok,) errors} over the successful samples of ``dataset``.
+    """
+    ok = dataset.ok
+    names = list(outputs or emulators)
+    predicted = emulators.predict(dataset.params[ok], names)
+    errors = {}
+    for qoi in names:
+        y = dataset.series(qoi)[ok]
+        errors[qoi] = np.mean(((y - predicted[qoi]) / np.max(y, axis=1, keepdims=True)) ** 2, axis=1)
+    return errors

@@ -47,3 +47,234 @@ def plot_waveforms(results: Sequence[SimulationResult], labels: Sequence[str] | 
     axes[0, 0].legend(fontsize="small")
     fig.tight_layout()
     return fig
+
+
+QOI_LABELS = {"P": "pressure [mmHg]", "Q": "flow [mL/s]", "A": "area [cm$^2$]"}
+VESSEL_LABELS = {"1": "MPA", "2": "LPA", "3": "RPA"}
+
+
+def qoi_label(qoi: str) -> str:
+    """``"Q2"`` -> ``"LPA flow [mL/s]"``."""
+    return f"{VESSEL_LABELS[qoi[1]]} {QOI_LABELS[qoi[0]]}"
+
+
+def plot_error_boxes(panels: dict, ylabel: str = "MSRE"):
+    """Box plots of per-sample errors on a log scale, one panel per entry.
+
+    Parameters
+    ----------
+    panels : dict
+        {panel title: {box label: (n,) errors}}, e.g. MSRE per quantity of
+        interest for each model.
+    """
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6), sharey=True,
+                             squeeze=False)
+    for ax, (title, errors) in zip(axes[0], panels.items()):
+        ax.boxplot(list(errors.values()), tick_labels=list(errors))
+        ax.set_yscale("log")
+        ax.set_title(title, fontsize="medium")
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0, 0].set_ylabel(ylabel)
+    fig.tight_layout()
+    return fig
+
+
+def plot_emulator_fit(t, simulated: dict, emulated: dict, n_samples: int = 3):
+    """Simulated (lines) and emulated (dashed) series for a few samples per QoI.
+
+    Parameters
+    ----------
+    t : array
+        (T,) instants [s].
+    simulated, emulated : dict
+        {qoi: (n, T)} series.
+    """
+    names = list(simulated)
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3), squeeze=False)
+    for ax, qoi in zip(axes[0], names):
+        for i in range(min(n_samples, len(simulated[qoi]))):
+            line, = ax.plot(t, simulated[qoi][i], lw=1.5)
+            ax.plot(t, emulated[qoi][i], "--", color=line.get_color(), lw=1.5)
+        ax.set_title(qoi_label(qoi), fontsize="medium")
+        ax.set_xlabel("t [s]")
+    axes[0, 0].plot([], [], "k-", label="simulator")
+    axes[0, 0].plot([], [], "k--", label="emulator")
+    axes[0, 0].legend(fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def plot_sobol_bars(results: dict, n_components: int = 3, title: str = ""):
+    """First-order (light) and total (dark) indices per parameter and principal component.
+
+    Parameters
+    ----------
+    results : dict
+        {vessel label: SobolResult per component} for one quantity; bars show
+        the median over the vessels, error bars the range.
+    n_components : int
+        Components shown (one panel each).
+    """
+    import numpy as np
+
+    first = np.stack([r.first[:n_components] for r in results.values()])  # (vessels, q, P)
+    total = np.stack([r.total[:n_components] for r in results.values()])
+    names = next(iter(results.values())).names
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(1, n_components, figsize=(4 * n_components, 3), sharey=True,
+                             squeeze=False)
+    for q, ax in enumerate(axes[0]):
+        for values, alpha, label, shift in ((total, 1.0, "$S_{T}$", 0.2), (first, 0.45, "$S_1$", -0.2)):
+            med = np.median(values[:, q], axis=0)
+            err = np.stack([med - values[:, q].min(axis=0), values[:, q].max(axis=0) - med])
+            ax.bar(x + shift, med, 0.4, yerr=err, color="C0", alpha=alpha, label=label, capsize=2)
+        ax.set_xticks(x, names, rotation=45, fontsize="small")
+        ax.set_title(f"PC{q + 1}", fontsize="medium")
+        ax.set_ylim(0, 1.05)
+    axes[0, 0].set_ylabel(title)
+    axes[0, 0].legend(fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def plot_pointwise_sobol(results: dict, title: str = ""):
+    """Point-wise total (solid) and first-order (dotted) indices over the cycle.
+
+    Parameters
+    ----------
+    results : dict
+        {QoI label: point-wise SobolResult}, one panel each.
+    """
+    fig, axes = plt.subplots(1, len(results), figsize=(3.6 * len(results), 3), sharey=True,
+                             squeeze=False)
+    for ax, (qoi, result) in zip(axes[0], results.items()):
+        result.plot(ax=ax, title=qoi_label(qoi))
+        ax.legend().set_visible(False)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center right", fontsize="small")
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0, 0.9, 1))
+    return fig
+
+
+DESIGN_COLOURS = {"D1": "C0", "D2": "C1", "D3": "C2"}
+
+
+def plot_profiles(results, space, title: str = ""):
+    """Profile likelihoods (-LL minus its minimum) of each free parameter, one colour per design.
+
+    Parameters
+    ----------
+    results : sequence of StudyResult
+        Results of one data set and subset, one per design.
+    space : ParameterSpace
+        For names and natural units (log-scaled parameters on a log axis).
+    """
+    import numpy as np
+
+    from .identifiability import THRESHOLD
+
+    indices = sorted({i for r in results for i in r.profiles})
+    cols = min(len(indices), 5)
+    rows = -(-len(indices) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.1 * cols, 2.6 * rows), squeeze=False)
+    for ax, i in zip(axes.flat, indices):
+        for r in results:
+            if i not in r.profiles:
+                continue
+            prof = r.profiles[i]
+            x = np.exp(prof.grid) if space.log_scaled[i] else prof.grid
+            ax.plot(x, prof.nll - prof.nll_min, color=DESIGN_COLOURS.get(r.design), label=r.design)
+            ax.axvline(np.exp(prof.mle) if space.log_scaled[i] else prof.mle,
+                       color=DESIGN_COLOURS.get(r.design), lw=0.6, ls=":")
+        ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--")
+        if space.log_scaled[i]:
+            ax.set_xscale("log")
+        ax.set_ylim(-0.2, 4 * THRESHOLD)
+        ax.set_xlabel(space.names[i])
+    for ax in axes.flat[len(indices):]:
+        ax.set_visible(False)
+    axes[0, 0].set_ylabel("-LL - min")
+    axes[0, 0].legend(fontsize="x-small")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_profile_predictions(result, design_model, data, index: int, space, output: int = 0):
+    """Emulated series along one profile: every point grey, points inside the interval in
+    colour, the data dashed.
+
+    Parameters
+    ----------
+    result : StudyResult
+        Holds the profile and interval of parameter ``index``.
+    design_model : EmulatedDesign
+        The design's emulator.
+    data : numpy.ndarray
+        The design's data vector.
+    output : int
+        Which block (series) of the design to draw.
+    """
+    import numpy as np
+
+    prof, interval = result.profiles[index], result.intervals[index]
+    sizes = np.cumsum((0,) + design_model.block_sizes)
+    block = slice(sizes[output], sizes[output + 1])
+    fig, ax = plt.subplots(figsize=(4.2, 3))
+    lo = -np.inf if interval.lower is None else interval.lower
+    hi = np.inf if interval.upper is None else interval.upper
+    cmap = plt.get_cmap("viridis")
+    for value, theta in zip(prof.grid, prof.theta):
+        if not np.all(np.isfinite(theta)):
+            continue
+        series = design_model.evaluate(theta)[0][block]
+        inside = lo <= value <= hi
+        colour = cmap((value - prof.grid[0]) / (prof.grid[-1] - prof.grid[0])) if inside else "0.8"
+        ax.plot(series, color=colour, lw=0.8, zorder=2 if inside else 1)
+    ax.plot(data[block], "k--", lw=1.5, label="data", zorder=3)
+    ax.set_title(f"{design_model.outputs[output]} along the {space.names[index]} profile "
+                 f"({result.design})", fontsize="medium")
+    ax.set_xlabel("sample")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    return fig
+
+
+def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""):
+    """Emulator (red) and simulator (cyan) profiles per design (rows) and parameter (columns).
+
+    Parameters
+    ----------
+    emulator, simulator : dict
+        {design: {parameter index: Profile}}.
+    """
+    import numpy as np
+
+    from .identifiability import THRESHOLD
+
+    designs = list(simulator)
+    indices = sorted(next(iter(simulator.values())))
+    fig, axes = plt.subplots(len(designs), len(indices), figsize=(3 * len(indices), 2.4 * len(designs)),
+                             squeeze=False)
+    for row, design in enumerate(designs):
+        for col, i in enumerate(indices):
+            ax = axes[row, col]
+            for profiles, colour, label in ((emulator, "tab:red", "emulator"),
+                                            (simulator, "c", "simulator")):
+                prof = profiles[design][i]
+                x = np.exp(prof.grid) if space.log_scaled[i] else prof.grid
+                ax.plot(x, prof.nll - prof.nll_min, color=colour, label=label,
+                        marker="." if profiles is simulator else None, ms=3)
+            ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--")
+            ax.set_ylim(-0.2, 4 * THRESHOLD)
+            if space.log_scaled[i]:
+                ax.set_xscale("log")
+            if row == len(designs) - 1:
+                ax.set_xlabel(space.names[i])
+            if col == 0:
+                ax.set_ylabel(f"{design}: -LL - min")
+    axes[0, 0].legend(fontsize="x-small")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig

@@ -63,8 +63,8 @@ def periodic_orbit(grid: Grid, inflow: np.ndarray, admittance: np.ndarray, k: fl
     """
     m = inflow.size
     c = grid.a0 * grid.ncell * grid.h  # unstressed vessel volumes
-    # V(P) = sum_v c_v (1 + P/f_v)^2 = v0 + v1 P + v2 P^2
-    v0, v1, v2 = np.sum(c), np.sum(2.0 * c / grid.f), np.sum(c / grid.f**2)
+    # V(P) = sum_v c_v (1 + P/f_v)^2 = sum c + v1 P + v2 P^2 (the constant drops out)
+    v1, v2 = np.sum(2.0 * c / grid.f), np.sum(c / grid.f**2)
     y_total = admittance[:, : m // 2 + 1].sum(axis=0)
     diff = (1.0 - np.exp(-2j * np.pi * np.arange(m // 2 + 1) / m)) / k
     p = np.full(m, inflow.mean() / y_total[0].real)

@@ -12,7 +12,7 @@ from ..network import Network, pulmonary_network
 from ..parameters import check_model, parameter_space
 from .acceleration import AndersonMixer
 from .engine import CycleEngine, Outlet, State
-from .grid import Grid, build_grid
+from .grid import build_grid
 from .inflow import inflow_samples
 from .lumped import periodic_orbit
 from .result import SimulationResult

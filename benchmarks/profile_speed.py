@@ -1,0 +1,100 @@
+"""Profile-likelihood speed on the shipped Windkessel data.
+
+1. The study's workload for one data set: all 9 parameters free (subset a),
+   designs D1-D3, 201 points per profile, on one core (goal <= 30 s).
+2. The same reduced problem (design D3, subset c, the k3 profile at 5 points)
+   solved with hemolib and with a straightforward implementation: chaospy's
+   polynomial evaluation inside scipy ``least_squares`` with finite-difference
+   Jacobians; the ratio of the two (goal >= 100x).
+
+Usage::
+
+    python benchmarks/profile_speed.py
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import chaospy
+import numpy as np
+from scipy.optimize import least_squares
+
+from hemolib.datasets import load_dataset
+from hemolib.emulator import fit_emulators
+from hemolib.identifiability import (DESIGNS, EmulatedDesign, block_weights, make_problem,
+                                     profile, run_study, test_data)
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "windkessel"
+
+
+def straightforward_profile(emulators, outputs, data, theta_hat, index, free, grid):
+    """Profile by chaospy evaluation and finite differences (the slow baseline)."""
+    space = emulators.space
+    dist = chaospy.J(*[chaospy.Uniform(-1, 1) for _ in range(space.dim)])
+    expansion = chaospy.generate_expansion(5, dist, normed=True)
+    y = np.concatenate([data[q] for q in outputs])
+    w = block_weights(y, [len(data[q]) for q in outputs])
+
+    def series(theta):
+        u = space.theta_to_unit(theta)
+        psi = np.asarray(expansion(*u))
+        return np.concatenate([e.mean_ + (e.coefficients_ @ psi) @ e.components_
+                               for e in (emulators[q] for q in outputs)])
+
+    others = [i for i in free if i != index]
+    nll = []
+    theta = theta_hat.copy()
+    lo, hi = space.theta_bounds.T
+    for value in grid:
+        theta[index] = value
+
+        def residuals(x):
+            full = theta.copy()
+            full[others] = x
+            return (y - series(full)) * w
+
+        result = least_squares(residuals, theta[others], bounds=(lo[others], hi[others]),
+                               diff_step=1e-4)
+        theta[others] = result.x
+        nll.append(result.cost)
+    return np.array(nll)
+
+
+def main() -> None:
+    emulators = fit_emulators(load_dataset(DATA / "train.npz"))
+    test = load_dataset(DATA / "test.npz")
+    space = emulators.space
+    data = test_data(test, 0)
+    truth = space.to_theta(test.params[0])
+    run_study(emulators, data, designs=("D1",), subsets={"a": ()}, n_points=5, n_starts=1,
+              progress=False)  # compile or load the kernels
+    start = time.perf_counter()
+    run_study(emulators, data, designs=("D1", "D2", "D3"), subsets={"a": ()}, true_theta=truth,
+              n_points=201, progress=False)
+    print(f"one data set, subset (a), designs D1-D3, 201 points: {time.perf_counter() - start:.1f} s"
+          " (one core)")
+
+    outputs = DESIGNS["D3"]
+    model = EmulatedDesign(emulators, outputs)
+    y = np.concatenate([data[q] for q in outputs])
+    fixed = [space.index(n) for n in ("k1", "k2", "Rp1", "Rd1", "CT1")]
+    problem = make_problem(model, y, model.block_sizes, fixed=fixed, theta_fixed=truth)
+    from hemolib.identifiability import fit_mle
+    fit = fit_mle(problem, n_starts=0, extra_starts=(truth,))
+    index = space.index("k3")
+    start = time.perf_counter()
+    ours = profile(problem, fit, index, n_points=5)
+    fast = time.perf_counter() - start
+    start = time.perf_counter()
+    slow_nll = straightforward_profile(emulators, outputs, data, fit.theta, index, problem.free,
+                                       ours.grid)
+    slow = time.perf_counter() - start
+    print(f"reduced problem (D3, subset c, k3 profile, 5 points): hemolib {fast * 1e3:.1f} ms, "
+          f"straightforward {slow:.1f} s, ratio {slow / fast:.0f}x; "
+          f"largest -LL difference {np.max(np.abs(slow_nll - ours.nll)):.2e}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,85 @@
+"""The notebook pipeline: execute the analysis notebooks headlessly with papermill.
+
+Every notebook in ``notebooks/`` is named ``NN_name.ipynb`` and has a cell
+tagged ``parameters``. :func:`run_pipeline` executes the selected ones in
+order into ``results/NN_name/`` (executed notebook, figures, summary.json).
+Quick mode passes the small settings of :data:`QUICK` so that the whole
+pipeline runs in minutes (used by the tests and CI).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Iterable
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = ROOT / "notebooks"
+RESULTS = ROOT / "results"
+DATA = ROOT / "data"
+
+QUICK: dict[str, dict] = {
+    "01_emulator_accuracy": {"n_train": 600, "degree": 3, "n_test": 40},
+    "02_sensitivity": {"n_train": 600, "degree": 3},
+    "03_windkessel_profiles": {"n_train": 600, "degree": 3, "n_datasets": 1, "n_points": 21,
+                               "n_starts": 2},
+    "04_structured_tree_profiles": {"n_train": 600, "degree": 3, "n_datasets": 1, "n_points": 21,
+                                    "n_starts": 2},
+    "05_simulator_check": {"stride": 5, "n_train": 600, "degree": 3, "n_points": 21, "n_starts": 2},
+}
+"""Parameter overrides of quick mode, per notebook."""
+
+
+def notebooks(folder: Path = NOTEBOOKS) -> list[Path]:
+    """The pipeline's notebooks in execution order."""
+    return sorted(p for p in folder.glob("[0-9][0-9]_*.ipynb"))
+
+
+def select(only: Iterable[str] | None, folder: Path = NOTEBOOKS) -> list[Path]:
+    """Notebooks whose number (``"01"``) or name is in ``only`` (all when None)."""
+    available = notebooks(folder)
+    if not only:
+        return available
+    wanted = [w.strip() for w in only if w.strip()]
+    chosen = [p for p in available if p.stem[:2] in wanted or p.stem in wanted]
+    unknown = [w for w in wanted if not any(p.stem[:2] == w or p.stem == w for p in available)]
+    if unknown:
+        names = ", ".join(p.stem for p in available)
+        raise SystemExit(f"unknown notebook(s) {', '.join(unknown)}; available: {names}")
+    return chosen
+
+
+def run_pipeline(only: Iterable[str] | None = None, quick: bool = False,
+                 results: Path = RESULTS, folder: Path = NOTEBOOKS) -> list[Path]:
+    """Execute notebooks with papermill; return the executed notebooks' paths.
+
+    Parameters
+    ----------
+    only : iterable of str, optional
+        Numbers or names of the notebooks to run (default: all).
+    quick : bool
+        Use the small settings of :data:`QUICK`.
+    results : Path
+        Output root; notebook ``NN_name`` writes to ``results/NN_name/``.
+    folder : Path
+        Folder of the notebooks (also the working directory of their kernels).
+    """
+    import papermill
+
+    executed = []
+    for path in select(only, folder):
+        out_dir = (results / path.stem).resolve()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        # absolute paths, so that the executed copies also run from results/ (nbval)
+        parameters = {"output_dir": str(out_dir), "data_dir": str(DATA)}
+        if path.stem.startswith("05"):
+            parameters["profiles_dir"] = str(results.resolve())
+        if quick:
+            parameters.update(QUICK.get(path.stem, {}))
+        start = time.perf_counter()
+        print(f"running {path.name}{' (quick)' if quick else ''} -> {out_dir}", flush=True)
+        papermill.execute_notebook(str(path), str(out_dir / path.name), parameters=parameters,
+                                   cwd=str(folder), progress_bar=False, kernel_name="python3")
+        print(f"  done in {time.perf_counter() - start:.1f} s", flush=True)
+        executed.append(out_dir / path.name)
+    return executed

@@ -1,0 +1,133 @@
+"""Re-evaluate emulator-based profiles with the simulator itself.
+
+The identifiability conclusions rest on the emulators. Here every parameter
+vector along a profile path is simulated, and the same weighted -LL is
+computed from the simulated outputs against the same data, giving the
+simulator's profile along the emulator's path, its interval and class.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .identifiability import (DESIGNS, Profile, StudyResult, block_weights, confidence_interval)
+
+
+def profile_points(results: Sequence[StudyResult], stride: int = 1) -> np.ndarray:
+    """Distinct theta' vectors along the profiles of the given results (every ``stride``-th
+    grid point, the grid point nearest the MLE always included) and the fits, as rows."""
+    points = [np.array([r.fit.theta for r in results])]
+    for result in results:
+        for prof in result.profiles.values():
+            centre = int(np.argmin(np.abs(prof.grid - prof.mle)))
+            keep = np.zeros(prof.grid.size, bool)
+            keep[centre % stride::stride] = True
+            keep &= np.all(np.isfinite(prof.theta), axis=1)
+            points.append(prof.theta[keep])
+    return np.unique(np.concatenate(points), axis=0)
+
+
+def reevaluate(results: Sequence[StudyResult], space, data: dict,
+               simulate_table: Callable[[np.ndarray], dict], stride: int = 1) -> dict:
+    """Simulator profiles along the emulator profiles' paths.
+
+    Parameters
+    ----------
+    results : sequence of StudyResult
+        Emulator profiles (one per design) of one data set.
+    space : ParameterSpace
+        Converts theta' to natural units for the simulator.
+    data : dict
+        {qoi: (32,) series} the profiles were fitted to.
+    simulate_table : callable
+        ``simulate_table(params) -> {qoi: (n, 32)}`` for natural-unit parameter
+        rows (n, P); NaN rows mark failed simulations.
+    stride : int
+        Use every ``stride``-th profile point.
+
+    Returns
+    -------
+    dict
+        {design: {parameter index: Profile}} with the simulated -LL (NaN where
+        the simulation failed) at the kept points; the MLE's -LL is the
+        simulated one at the emulator fit.
+    """
+    points = profile_points(results, stride)
+    simulated = simulate_table(space.from_theta(points))
+    lookup = {row.tobytes(): i for i, row in enumerate(points)}
+    out = {}
+    for result in results:
+        outputs = DESIGNS.get(result.design) or tuple(result.design.split("+"))
+        y = np.concatenate([data[q] for q in outputs])
+        weights = block_weights(y, [len(data[q]) for q in outputs])
+        model_y = np.concatenate([simulated[q] for q in outputs], axis=1)
+        nll_all = 0.5 * np.sum(((y - model_y) * weights) ** 2, axis=1)
+        profiles = {}
+        for index, prof in result.profiles.items():
+            rows = [lookup.get(theta.tobytes()) for theta in prof.theta]
+            keep = np.array([r is not None for r in rows])
+            nll = np.array([nll_all[r] for r in rows if r is not None])
+            nll_fit = float(nll_all[lookup[result.fit.theta.tobytes()]])
+            profiles[index] = Profile(index, prof.grid[keep], nll, prof.theta[keep],
+                                      prof.status[keep], prof.mle, nll_fit)
+        out[result.design] = profiles
+    return out
+
+
+def ensemble_simulator(model: str, store_root: str | Path, workers: int | None = None,
+                       settings=None, progress: bool = True) -> Callable[[np.ndarray], dict]:
+    """A ``simulate_table`` running :func:`hemolib.ensemble.run_ensemble` (parallel,
+    resumable), its store named after the table so that reruns reuse it."""
+    from .ensemble import run_ensemble
+
+    def simulate_table(params: np.ndarray) -> dict:
+        digest = hashlib.sha256(np.ascontiguousarray(params).tobytes()).hexdigest()[:12]
+        store = Path(store_root) / f"{model}-{digest}"
+        ds = run_ensemble(model, params, store=store, workers=workers, settings=settings,
+                          progress=progress)
+        return {q: ds.series(q) for q in ("P1", "Q2", "Q3", "A2", "A3")}
+
+    return simulate_table
+
+
+def compare(emulator: dict, simulator: dict, space) -> dict:
+    """Intervals, classes and profile differences of emulator and simulator profiles.
+
+    Parameters
+    ----------
+    emulator, simulator : dict
+        {design: {index: Profile}} (the simulator's from :func:`reevaluate`).
+
+    Returns
+    -------
+    dict
+        {design: {param: {"emulator_ci", "simulator_ci", "emulator_class",
+        "simulator_class", "agree", "max_abs_diff_dnll"}}}, intervals in natural units.
+    """
+    out = {}
+    for design, profiles in simulator.items():
+        out[design] = {}
+        for index, sim in profiles.items():
+            emu = emulator[design][index]
+            e_int, s_int = confidence_interval(emu), confidence_interval(sim)
+            log = space.log_scaled[index]
+
+            def natural(v):
+                return None if v is None else float(np.exp(v) if log else v)
+
+            valid = np.isfinite(sim.nll)
+            emu_on_sim = np.interp(sim.grid[valid], emu.grid, emu.nll)
+            sim_valid = sim.nll[valid]
+            # each profile relative to its own minimum over the compared points
+            diff = (emu_on_sim - emu_on_sim.min(initial=np.inf)) - (sim_valid - sim_valid.min(initial=np.inf))
+            out[design][space.names[index]] = {
+                "emulator_ci": [natural(e_int.lower), natural(e_int.upper)],
+                "simulator_ci": [natural(s_int.lower), natural(s_int.upper)],
+                "emulator_class": e_int.classification, "simulator_class": s_int.classification,
+                "agree": e_int.classification == s_int.classification,
+                "max_abs_diff_dnll": float(np.max(np.abs(diff))) if diff.size else None}
+    return out

@@ -1,0 +1,78 @@
+"""Re-evaluating profiles with a simulator, here a cheap stand-in: the emulators themselves."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hemolib import parameter_space
+from hemolib.emulator import PCAPCE, EmulatorSet
+from hemolib.identifiability import run_study
+from hemolib.simulator_check import compare, profile_points, reevaluate
+
+
+@pytest.fixture(scope="module")
+def study():
+    space = parameter_space("structured-tree")
+    x = space.sample(300, seed=4)
+    u = space.to_unit(x)
+    t = np.linspace(0, 1, 32)
+    series = {"P1": 20 + 4 * u[:, 2:3] * np.sin(3 * t) + 2 * u[:, 3:4] * t + u[:, 5:6] * t**2,
+              "Q2": 30 + 5 * u[:, 3:4] * np.cos(t) + u[:, 2:3] * t,
+              "Q3": 30 + 3 * u[:, 5:6] * np.cos(2 * t) + u[:, 0:1] * t}
+    series["A2"] = series["Q2"] / 10
+    series["A3"] = series["Q3"] / 10
+    ems = EmulatorSet(space, {q: PCAPCE(space, 5, 2).fit(x, y) for q, y in series.items()}, 300, None)
+    truth = space.sample(1, seed=9)
+    data = {q: v[0] for q, v in ems.predict(truth).items()}
+    results = run_study(ems, data, designs=("D1", "D3"), subsets={"d": ("k1", "k2", "rmin", "beta")},
+                        true_theta=space.to_theta(truth[0]), n_points=15, n_starts=2, progress=False)
+    return space, ems, data, results
+
+
+def test_stand_in_simulator_reproduces_the_emulator_profiles(study):
+    space, ems, data, results = study
+    calls = []
+
+    def simulate_table(params):
+        calls.append(len(params))
+        return ems.predict(params)
+
+    simulated = reevaluate(results, space, data, simulate_table)
+    assert len(calls) == 1  # one ensemble for all designs and parameters
+    for result in results:
+        for index, prof in result.profiles.items():
+            sim = simulated[result.design][index]
+            np.testing.assert_allclose(sim.grid, prof.grid)
+            np.testing.assert_allclose(sim.nll, prof.nll, rtol=1e-9, atol=1e-9)
+    summary = compare({r.design: r.profiles for r in results}, simulated, space)
+    assert set(summary) == {"D1", "D3"} and set(summary["D3"]) == {"k3", "alpha", "lrr"}
+    for design in summary.values():
+        for entry in design.values():
+            assert entry["agree"] and entry["max_abs_diff_dnll"] < 1e-8
+            for e, m in zip(entry["emulator_ci"], entry["simulator_ci"]):
+                assert (e is None and m is None) or e == pytest.approx(m, rel=1e-9)
+
+
+def test_stride_and_failed_simulations(study):
+    space, ems, data, results = study
+    points = profile_points(results, stride=4)
+    assert len(points) < len(profile_points(results, stride=1))
+
+    def failing(params):
+        out = ems.predict(params)
+        for q in out:
+            out[q][::3] = np.nan  # every third simulation fails
+        return out
+
+    simulated = reevaluate(results, space, data, failing, stride=4)
+    for design, profiles in simulated.items():
+        for index, sim in profiles.items():
+            prof = next(r for r in results if r.design == design).profiles[index]
+            centre = int(np.argmin(np.abs(prof.grid - prof.mle)))
+            assert prof.grid[centre] in sim.grid  # the MLE's grid point is always kept
+            assert sim.grid.size <= -(-prof.grid.size // 4) + 1
+    summary = compare({r.design: r.profiles for r in results}, simulated, space)
+    assert all(e["simulator_class"] in ("identifiable", "practically non-identifiable",
+                                        "non-identifiable")
+               for d in summary.values() for e in d.values())
