@@ -26,8 +26,11 @@ test: $(STAMP)
 
 benchmark: $(STAMP)
 	$(PY) benchmarks/simulator_speed.py
+	$(PY) benchmarks/convolution_speed.py
 	$(PY) benchmarks/tree_speed.py
 	$(PY) benchmarks/ensemble_throughput.py
+	$(PY) benchmarks/emulator_speed.py
+	$(PY) benchmarks/profile_speed.py
 
 # the shipped data sets (resumable: rerun after an interruption)
 data: $(STAMP)

@@ -15,9 +15,7 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import functools
-import os
 import sys
 from pathlib import Path
 
@@ -26,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from timing import best_time  # noqa: E402
+from timing import best_time, reference_arguments  # noqa: E402
 from tree_baseline import tree_impedance_numpy  # noqa: E402
 
 from hemolib.simulator.settings import preset  # noqa: E402
@@ -38,13 +36,7 @@ ROOT_RADII = {"LPA": 0.9, "RPA": 1.1}
 
 def main() -> None:
     """Run the benchmark and print one line per tree and a summary."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--reference", type=Path, default=os.environ.get("HEMOLIB_REFERENCE_DATA"),
-                        help="folder holding st_reference_runs.npz")
-    parser.add_argument("--repeats", type=int, default=3, help="timed calls per tree")
-    args = parser.parse_args()
-    if args.reference is None:
-        parser.error("give --reference or set HEMOLIB_REFERENCE_DATA")
+    args = reference_arguments(__doc__, 3, "timed calls per tree")
     params = np.load(args.reference / "st_reference_runs.npz")["params"]
     settings = preset("structured-tree")
     first = params[0]

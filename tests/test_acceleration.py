@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from hemolib import simulate
+from hemolib.cli import DEMO_PARAMETERS
 from hemolib.network import pulmonary_network
 from hemolib.simulator.acceleration import AndersonMixer
 from hemolib.simulator.grid import build_grid
@@ -53,3 +57,17 @@ def test_lumped_orbit_is_periodic_with_mean_pressure_set_by_resistance():
     # at steady periodic state all the inflow leaves, and p_mean = q_mean (Rp + Rd) per outlet
     assert orbit.outflow.sum(axis=0).mean() == pytest.approx(inflow.mean(), rel=1e-9)
     assert orbit.pressure.mean() == pytest.approx(10.0 * orbit.outflow[0].mean(), rel=1e-9)
+
+
+def test_last_tested_output_cycle_saves_one_cycle():
+    """With ``output_cycle="last-tested"`` the output is the cycle that passed the periodic
+    test; the reference's extra cycle after it repeats it to within the test tolerance."""
+    tested = simulate("windkessel", DEMO_PARAMETERS["windkessel"])
+    extra = simulate("windkessel", DEMO_PARAMETERS["windkessel"],
+                     settings=dataclasses.replace(preset("windkessel"), output_cycle="extra"))
+    assert tested.settings.output_cycle == "last-tested"
+    assert extra.cycles == tested.cycles + 1
+    assert tested.sse == extra.sse  # the same cycles up to the test
+    assert tested.periodicity == tested.sse[-1] < tested.settings.cycle_tolerance
+    change = np.sum((extra.pressure[0, 0] - tested.pressure[0, 0]) ** 2)
+    assert change == pytest.approx(extra.periodicity) and change < tested.settings.cycle_tolerance

@@ -3,9 +3,9 @@
 Data layout (everything non-dimensional):
 
 * ``u[0]`` and ``u[1]`` hold the area A and flow Q of all nodes, vessels back
-  to back; vessel v has ``ncell[v] + 1`` nodes starting at ``off[v]`` and its
-  half points i + 1/2 (i = 0..N-1) start at ``off[v] - v`` in ``half``, whose
-  rows are the half-step A, Q, momentum flux R2 and source S2;
+  to back; vessel v has ``ncell[v] + 1`` nodes starting at ``off[v]``; column
+  i of ``half`` is the half point between nodes i and i + 1, its rows the
+  half-step A, Q, momentum flux R2 and source S2;
 * ``geo[v]`` = (k/h, f, A0, sqrt(A0)) of vessel v (straight vessels);
 * ``junctions`` rows are (parent, daughter 1, daughter 2);
 * outlets are numbered in ``out_vessel``; kind 1 is a three-element Windkessel
@@ -93,53 +93,57 @@ def _solve(mat, rhs, n):
 
 
 @njit(**_JIT)
-def _lw_step(u_old, u_new, half, scratch, o, ho, n, th, f, a0, sa0, consts):
-    """Two-step Lax-Wendroff update of the vessel with nodes o..o+n, half points ho..ho+n-1.
+def _lw_step(u_old, u_new, half, scratch, node_geo, consts):
+    """Two-step Lax-Wendroff update of all nodes of the network at once.
 
-    Fills the half-step A, Q, R2 and S2 at i + 1/2 (i = 0..N-1) and the new
-    interior nodes 1..N-1, after checking the CFL condition at every node.
-    ``scratch`` receives the node fluxes, sources and CFL margins. Returns the index of the first node violating the CFL condition,
-    or -1. The loops carry no dependencies and index with provably non-negative
-    offsets, so that they vectorise (array views would cost reference counting
-    at every step).
+    Fills the half-step A, Q, R2 and S2 at every half point i + 1/2 and the
+    new values of nodes 1..nodes-2, after checking the CFL condition at every
+    node; ``node_geo`` rows are (k/h, h/k, f, A0, 1/sqrt(A0)) per node.
+    Half points between the last node of one vessel and the first of the next
+    and the updates of vessel end nodes are meaningless; the boundary
+    conditions overwrite every end node. ``scratch`` receives the node fluxes,
+    sources and CFL margins. Returns the index of the first node violating the
+    CFL condition, or -1. Sweeping the whole network in four dependency-free
+    loops (rather than vessel by vessel) lets them vectorise well.
     """
-    if o < 0 or ho < 0:
-        return 0
     k = consts[0]
     alpha = consts[1]
     inv3 = consts[2]
     inv2 = consts[3]
     cf = consts[4]
-    inv_sa0 = 1.0 / sa0
-    lam = 1.0 / th  # h/k
-    for i in range(n + 1):
-        a = u_old[0, o + i]
-        q = u_old[1, o + i]
+    n = u_old.shape[1]
+    for i in range(n):
+        a = u_old[0, i]
+        q = u_old[1, i]
+        f = node_geo[2, i]
+        inv_sa0 = node_geo[4, i]
         root = math.sqrt(a)
         v = q / a
-        scratch[0, i] = alpha * q * v + f * (a * root * inv_sa0 - a0) * inv3
+        scratch[0, i] = alpha * q * v + f * (a * root * inv_sa0 - node_geo[3, i]) * inv3
         scratch[1, i] = -cf * v
         # CFL margin without a square root: |u| + c <= h/k  <=>  d |d| >= c^2, d = h/k - |u|
-        d = lam - abs(v)
+        d = node_geo[1, i] - abs(v)
         scratch[2, i] = d * abs(d) - f * root * inv_sa0 * inv2
-    for i in range(n + 1):
+    for i in range(n):
         if not scratch[2, i] >= 0.0:
             return i
-    for i in range(n):
-        a = 0.5 * (u_old[0, o + i] + u_old[0, o + i + 1]) \
-            - 0.5 * th * (u_old[1, o + i + 1] - u_old[1, o + i])
-        q = 0.5 * (u_old[1, o + i] + u_old[1, o + i + 1]) \
+    for i in range(n - 1):
+        th = node_geo[0, i]
+        a = 0.5 * (u_old[0, i] + u_old[0, i + 1]) - 0.5 * th * (u_old[1, i + 1] - u_old[1, i])
+        q = 0.5 * (u_old[1, i] + u_old[1, i + 1]) \
             - 0.5 * th * (scratch[0, i + 1] - scratch[0, i]) \
             + 0.25 * k * (scratch[1, i + 1] + scratch[1, i])
         v = q / a
-        half[0, ho + i] = a
-        half[1, ho + i] = q
-        half[2, ho + i] = alpha * q * v + f * (a * math.sqrt(a) * inv_sa0 - a0) * inv3
-        half[3, ho + i] = -cf * v
-    for i in range(1, n):
-        u_new[0, o + i] = u_old[0, o + i] - th * (half[1, ho + i] - half[1, ho + i - 1])
-        u_new[1, o + i] = u_old[1, o + i] - th * (half[2, ho + i] - half[2, ho + i - 1]) \
-            + 0.5 * k * (half[3, ho + i] + half[3, ho + i - 1])
+        half[0, i] = a
+        half[1, i] = q
+        half[2, i] = alpha * q * v \
+            + node_geo[2, i] * (a * math.sqrt(a) * node_geo[4, i] - node_geo[3, i]) * inv3
+        half[3, i] = -cf * v
+    for i in range(1, n - 1):
+        th = node_geo[0, i]
+        u_new[0, i] = u_old[0, i] - th * (half[1, i] - half[1, i - 1])
+        u_new[1, i] = u_old[1, i] - th * (half[2, i] - half[2, i - 1]) \
+            + 0.5 * k * (half[3, i] + half[3, i - 1])
     return -1
 
 
@@ -261,22 +265,21 @@ def _outlet_tree(a_n, q_n, a_m, q_m, guess, th, f, sa0, y0, memory, consts):
 
 
 @njit(**_JIT)
-def _junction_data(jrow, u, half, off, ncell, geo, jd):
+def _junction_data(jrow, u, half, off, ncell, geo, jd, nodes):
     """Gather what the junction equations need into ``jd`` (3 slots x 10).
 
     Slot s (0 parent, 1 and 2 daughters) holds the old node (A, Q), the
     adjacent half-step (A, Q, R2, S2), the vessel's (k/h, f, A0, sqrt(A0)).
-    Returns the three junction node indices.
+    ``nodes`` receives the three junction node indices.
     """
-    nodes = np.empty(3, dtype=np.int64)
     for s in range(3):
         v = jrow[s]
         if s == 0:
             node = off[v] + ncell[v]
-            h = off[v] - v + ncell[v] - 1
+            h = node - 1
         else:
             node = off[v]
-            h = off[v] - v
+            h = node
         nodes[s] = node
         jd[s, 0] = u[0, node]
         jd[s, 1] = u[1, node]
@@ -284,12 +287,11 @@ def _junction_data(jrow, u, half, off, ncell, geo, jd):
             jd[s, 2 + r] = half[r, h]
         for r in range(4):
             jd[s, 6 + r] = geo[v, r]
-    return nodes
 
 
 @njit(**_JIT)
-def _junction_residual(x, jd, consts, total, res, jac, lev):
-    """Residual and Jacobian of the junction equations at ghost states ``x``.
+def _junction_residual(x, jd, consts, total, res, jac, lev, want_jac):
+    """Residual (and, if ``want_jac``, Jacobian) of the junction equations at ghost states ``x``.
 
     ``lev[s]`` receives (Q, A, pi) at level n+1/2 followed by (Q, A, pi) at level
     n+1 for vessel slot s, pi being the static or total pressure.
@@ -300,9 +302,10 @@ def _junction_residual(x, jd, consts, total, res, jac, lev):
     inv2 = consts[3]
     cf = consts[4]
     fr2 = consts[5]
-    for i in range(6):
-        for j in range(6):
-            jac[i, j] = 0.0
+    if want_jac:
+        for i in range(6):
+            for j in range(6):
+                jac[i, j] = 0.0
     for s in range(3):
         sigma = 1.0 if s == 0 else -1.0
         th, f, a0, sa0 = jd[s, 6], jd[s, 7], jd[s, 8], jd[s, 9]
@@ -311,26 +314,37 @@ def _junction_residual(x, jd, consts, total, res, jac, lev):
         sg = math.sqrt(ag)
         r2g = alpha * qg * qg / ag + pressure_flux(ag, sg, f, a0, sa0, inv3)
         s2g = -cf * qg / ag
-        # states at both levels and their derivatives with respect to (Q_ghost, A_ghost)
+        # states at both levels
         q_half = 0.5 * (qg + jd[s, 3])
         a_half = 0.5 * (ag + jd[s, 2])
         q_new = jd[s, 1] - sigma * th * (r2g - jd[s, 4]) + 0.5 * k * (s2g + jd[s, 5])
         a_new = jd[s, 0] - sigma * th * (qg - jd[s, 3])
-        dqn_dq = -sigma * th * 2.0 * alpha * qg / ag - 0.5 * k * cf / ag
-        dqn_da = -sigma * th * (dpressure_flux(sg, f, sa0, inv2) - alpha * qg * qg / (ag * ag)) \
-            + 0.5 * k * cf * qg / (ag * ag)
-        dan_dq = -sigma * th
         for level in range(2):
             if level == 0:
                 qq, aa = q_half, a_half
             else:
                 qq, aa = q_new, a_new
             pi = pressure(aa, f, sa0)
+            if total:
+                vel = qq / aa
+                pi += 0.5 * fr2 * vel * vel
+            lev[s, 3 * level] = qq
+            lev[s, 3 * level + 1] = aa
+            lev[s, 3 * level + 2] = pi
+        if not want_jac:
+            continue
+        # derivatives of the level states with respect to (Q_ghost, A_ghost)
+        dqn_dq = -sigma * th * 2.0 * alpha * qg / ag - 0.5 * k * cf / ag
+        dqn_da = -sigma * th * (dpressure_flux(sg, f, sa0, inv2) - alpha * qg * qg / (ag * ag)) \
+            + 0.5 * k * cf * qg / (ag * ag)
+        dan_dq = -sigma * th
+        for level in range(2):
+            qq = lev[s, 3 * level]
+            aa = lev[s, 3 * level + 1]
             dpi_da = dpressure(aa, f, sa0)
             dpi_dq = 0.0
             if total:
                 vel = qq / aa
-                pi += 0.5 * fr2 * vel * vel
                 dpi_da -= fr2 * vel * vel / aa
                 dpi_dq = fr2 * vel / aa
             if level == 0:
@@ -339,9 +353,6 @@ def _junction_residual(x, jd, consts, total, res, jac, lev):
             else:
                 d_q = dpi_dq * dqn_dq + dpi_da * dan_dq
                 d_a = dpi_dq * dqn_da
-            lev[s, 3 * level] = qq
-            lev[s, 3 * level + 1] = aa
-            lev[s, 3 * level + 2] = pi
             # pressure continuity rows: level 0 -> rows 2, 3; level 1 -> rows 4, 5
             row = 2 + 2 * level
             if s == 0:
@@ -374,14 +385,16 @@ def _junction_newton(x, jd, consts, total, res, jac, dx, lev):
     at both levels. Newton stops when the L1 norm of the residual is below
     ``JUNCTION_TOL`` or that of the step below ``JUNCTION_STEP_TOL * (1 + |x|)``;
     by quadratic convergence the error after such a step is far below
-    round-off. On success ``lev`` holds the node states. Returns the number of
-    iterations, or -1 on failure.
+    round-off. The Jacobian is assembled only where a Newton step follows
+    (the initial guess is assumed inexact). On success ``lev`` holds the node
+    states. Returns the number of iterations, or -1 on failure.
     """
     ok = False
     evaluated = False
     it = 0
+    want_jac = True
     while it < JUNCTION_MAXIT:
-        _junction_residual(x, jd, consts, total, res, jac, lev)
+        _junction_residual(x, jd, consts, total, res, jac, lev, want_jac)
         evaluated = True
         norm = 0.0
         for i in range(6):
@@ -389,6 +402,9 @@ def _junction_newton(x, jd, consts, total, res, jac, dx, lev):
         if norm <= JUNCTION_TOL:
             ok = True
             break
+        if not want_jac:
+            _junction_residual(x, jd, consts, total, res, jac, lev, True)
+        want_jac = False
         it += 1
         for i in range(6):
             dx[i] = res[i]
@@ -405,7 +421,7 @@ def _junction_newton(x, jd, consts, total, res, jac, dx, lev):
             ok = True
             break
     if not evaluated:
-        _junction_residual(x, jd, consts, total, res, jac, lev)
+        _junction_residual(x, jd, consts, total, res, jac, lev, False)
     norm = 0.0
     for i in range(6):
         norm += abs(res[i])
@@ -433,20 +449,28 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
     mem_from = flags[4]
     partitioned = flags[5]
     k = consts[0]
-    n_vessels = ncell.size
     u_old = state.copy()
     u_new = state.copy()
-    half = np.empty((4, state.shape[1] - n_vessels))
-    scratch = np.empty((3, ncell.max() + 1))
+    n_nodes = state.shape[1]
+    half = np.empty((4, n_nodes - 1))
+    scratch = np.empty((3, n_nodes))
+    node_geo = np.empty((5, n_nodes))
+    for i in range(n_nodes):
+        v = node_vessel[i]
+        node_geo[0, i] = geo[v, 0]
+        node_geo[1, i] = 1.0 / geo[v, 0]
+        node_geo[2, i] = geo[v, 1]
+        node_geo[3, i] = geo[v, 2]
+        node_geo[4, i] = 1.0 / geo[v, 3]
     x = np.empty(6)
     res = np.empty(6)
     jac = np.empty((6, 6))
     dx = np.empty(6)
     lev = np.empty((3, 6))
     jd = np.empty((3, 10))
+    nodes = np.empty(3, dtype=np.int64)
     n_junc = junctions.shape[0]
-    ghost = np.empty((n_junc, 6))  # last two junction solutions, for the next initial guess
-    ghost_prev = np.empty((n_junc, 6))
+    ghost = np.empty((n_junc, 3, 6))  # last three junction solutions, newest first
     n_out = out_vessel.size
     block = tail.shape[1]
     if partitioned:
@@ -457,20 +481,16 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
     for step in range(m):
         n = n0 + step
         info[1] = n
-        for v in range(n_vessels):
-            o = off[v]
-            nc = ncell[v]
-            bad = _lw_step(u_old, u_new, half, scratch, o, o - v, nc, geo[v, 0], geo[v, 1],
-                           geo[v, 2], geo[v, 3], consts)
-            if bad >= 0:
-                info[0] = CFL
-                info[2] = v
-                info[3] = bad
-                node = off[v] + bad
-                a = u_old[0, node]
-                finfo[0] = (abs(u_old[1, node] / a)
-                            + wave_speed(math.sqrt(a), geo[v, 1], geo[v, 3], consts[3])) * geo[v, 0]
-                return
+        bad = _lw_step(u_old, u_new, half, scratch, node_geo, consts)
+        if bad >= 0:
+            v = node_vessel[bad]
+            info[0] = CFL
+            info[2] = v
+            info[3] = bad - off[v]
+            a = u_old[0, bad]
+            finfo[0] = (abs(u_old[1, bad] / a)
+                        + wave_speed(math.sqrt(a), geo[v, 1], geo[v, 3], consts[3])) * geo[v, 0]
+            return
         # prescribed inflow at t_{n+1}
         q_in = inflow[(n + 1) % m] if (n + 1) % m != 0 else inflow[m]
         if inlet == 0:
@@ -494,10 +514,10 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
         u_new[0, 0] = a_in
         u_new[1, 0] = q_in
         for jr in range(n_junc):
-            nodes = _junction_data(junctions[jr], u_old, half, off, ncell, geo, jd)
-            if step >= 2:  # linear extrapolation of the last two solutions
+            _junction_data(junctions[jr], u_old, half, off, ncell, geo, jd, nodes)
+            if step >= 3:  # quadratic extrapolation of the last three solutions
                 for i in range(6):
-                    x[i] = 2.0 * ghost[jr, i] - ghost_prev[jr, i]
+                    x[i] = 3.0 * (ghost[jr, 0, i] - ghost[jr, 1, i]) + ghost[jr, 2, i]
             else:  # the old node values
                 for s in range(3):
                     x[2 * s] = jd[s, 1]
@@ -510,13 +530,14 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
                 u_new[0, nodes[s]] = lev[s, 4]
                 u_new[1, nodes[s]] = lev[s, 3]
             for i in range(6):
-                ghost_prev[jr, i] = ghost[jr, i]
-                ghost[jr, i] = x[i]
+                ghost[jr, 2, i] = ghost[jr, 1, i]
+                ghost[jr, 1, i] = ghost[jr, 0, i]
+                ghost[jr, 0, i] = x[i]
         j1 = (n + 1) % m
         for o in range(n_out):
             v = out_vessel[o]
             node = off[v] + ncell[v]
-            hl = off[v] - v + ncell[v] - 1
+            hl = node - 1
             a_n, q_n = u_old[0, node], u_old[1, node]
             a_m, q_m = u_old[0, node - 1], u_old[1, node - 1]
             guess = u_new[0, node - 1]

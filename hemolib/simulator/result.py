@@ -47,7 +47,7 @@ class SimulationResult:
     x : numpy.ndarray
         (V, 3) positions of the output locations [cm].
     cycles : int
-        Cycles run before the output cycle (the cycle whose periodic test passed).
+        Cycles run before the output cycle (see ``SolverSettings.output_cycle``).
     converged : bool
         Whether the periodic test passed within the cycle cap.
     sse : tuple of float

@@ -84,14 +84,19 @@ def simulate(model: str, params: Mapping[str, float], *,
     engine = CycleEngine(grid, outlets, schedule, settings, network.names,
                          memory_from=_memory_start(settings))
     state = initial_state(engine, settings)
-    cycles, sse, converged, last_inlet = periodic_state(engine, state, settings)
-    records = engine.run(cycles * engine.m, state)
+    cycles, sse, converged, last = periodic_state(engine, state, settings)
+    if settings.output_cycle == "extra":
+        records = engine.run(cycles * engine.m, state)
+        periodicity = float(np.sum((records[0, 0, 0] - last[0, 0, 0]) ** 2))
+    else:
+        records, cycles = last, cycles - 1
+        periodicity = sse[-1] if sse else float("nan")
     m_out = settings.outputs_per_period
     return SimulationResult(
         t=np.arange(1, m_out + 1) * (settings.period / m_out),
         pressure=records[0], flow=records[1], area=records[2], x=grid.x_out,
         cycles=cycles, converged=converged, sse=tuple(sse),
-        periodicity=float(np.sum((records[0, 0, 0] - last_inlet) ** 2)), model=model, params=values,
+        periodicity=periodicity, model=model, params=values,
         settings=settings, vessel_names=network.names)
 
 
@@ -231,7 +236,7 @@ state, which overestimates the change at the inlet; measured on the Windkessel t
 
 def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
                    ) -> tuple[int, list[float], bool, np.ndarray]:
-    """Run cycles until the periodic test passes; ``state`` ends at the output cycle's start.
+    """Run cycles until the periodic test passes; ``state`` ends at the last cycle's end.
 
     The test is the reference's: the sum over the output instants of the squared
     change of MPA inlet pressure between two consecutive cycles of the plain
@@ -248,8 +253,8 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
         Test value of every cycle from the second on [mmHg^2].
     converged : bool
         Whether the test passed.
-    inlet : numpy.ndarray
-        MPA inlet pressure [mmHg] at the output instants of the last cycle.
+    records : numpy.ndarray
+        (3, V, 3, T) outputs of the last cycle run (see :meth:`CycleEngine.run`).
     """
     m = engine.m
     mixer = None
@@ -265,12 +270,13 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
     sse = np.inf
     for cycle in range(1, settings.max_cycles + 1):
         start = _pack(state, engine) if mixer is not None else None
-        inlet = engine.run((cycle - 1) * m, state)[0, 0, 0]
+        records = engine.run((cycle - 1) * m, state)
+        inlet = records[0, 0, 0]
         if previous is not None:
             sse = float(np.sum((inlet - previous) ** 2))
             sse_history.append(sse)
             if continued and sse < settings.cycle_tolerance:
-                return cycle, sse_history, True, inlet
+                return cycle, sse_history, True, records
         previous = inlet
         continued = True
         if mixer is not None:
@@ -288,4 +294,4 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
             f"the last change of MPA inlet pressure was {sse:.3g} mmHg^2 > "
             f"cycle_tolerance = {settings.cycle_tolerance:g}; raise max_cycles, or pass settings "
             "with raise_on_nonconvergence=False to get the last cycle flagged converged=False")
-    return settings.max_cycles, sse_history, False, previous
+    return settings.max_cycles, sse_history, False, records

@@ -8,10 +8,11 @@ consistent variant is a :func:`dataclasses.replace` away.
 Presets (see :func:`preset`):
 
 ``"windkessel"``
-    The Windkessel reference model with accelerated convergence (default).
+    The Windkessel reference model with accelerated convergence (lumped
+    initial state, Anderson mixing, the last tested cycle as output; default).
 ``"windkessel-reference"``
     The Windkessel reference simulator, step by step: initial state at rest,
-    plain cycles until the periodic test passes.
+    plain cycles until the periodic test passes, then one more output cycle.
 ``"structured-tree"``
     The structured-tree reference model with accelerated convergence and the
     partitioned (FFT) outlet convolution (default).
@@ -115,6 +116,11 @@ class SolverSettings:
         the unchanged periodic test.
     anderson_memory : int
         Number of previous cycles kept by Anderson mixing.
+    output_cycle : {"extra", "last-tested"}
+        ``"extra"``: after the periodic test passes, run one more cycle and
+        output it (the reference). ``"last-tested"``: output the second of the
+        two cycles that passed the test, which saves a cycle; the two differ by
+        less than the test tolerance.
     initial_state : {"rest", "lumped"}
         ``"rest"``: A = A0, Q = ``initial_flow`` everywhere (the reference).
         ``"lumped"``: the periodic solution of a lumped model of the network
@@ -169,6 +175,7 @@ class SolverSettings:
     raise_on_nonconvergence: bool = True
     acceleration: Literal["none", "anderson"] = "anderson"
     anderson_memory: int = 8
+    output_cycle: Literal["extra", "last-tested"] = "last-tested"
     initial_state: Literal["rest", "lumped"] = "lumped"
     tree_terminal_resistance: float = 0.1
     tree_frequency: Literal["nondimensional", "physical"] = "nondimensional"
@@ -185,6 +192,7 @@ class SolverSettings:
             "inflow_wrap": ("zero", "lpa-admittance"),
             "junction_pressure": ("static", "total"),
             "acceleration": ("none", "anderson"),
+            "output_cycle": ("extra", "last-tested"),
             "initial_state": ("rest", "lumped"),
             "tree_frequency": ("nondimensional", "physical"),
             "convolution": ("partitioned", "direct"),
@@ -266,7 +274,7 @@ class SolverSettings:
 
 
 _WINDKESSEL_REFERENCE = SolverSettings(
-    name="windkessel-reference", acceleration="none", initial_state="rest")
+    name="windkessel-reference", acceleration="none", initial_state="rest", output_cycle="extra")
 
 _STRUCTURED_TREE = SolverSettings(
     name="structured-tree", density=1.057, viscosity=0.032, outputs_per_period=1024,
@@ -279,7 +287,7 @@ _PRESETS = {
     "structured-tree": _STRUCTURED_TREE,
     "structured-tree-reference": dataclasses.replace(
         _STRUCTURED_TREE, name="structured-tree-reference", acceleration="none",
-        initial_state="rest", convolution="direct"),
+        initial_state="rest", convolution="direct", output_cycle="extra"),
     "structured-tree-physical": dataclasses.replace(
         _STRUCTURED_TREE, name="structured-tree-physical", tree_frequency="physical",
         tree_memory_first_cycle=True, inflow_wrap="zero"),
