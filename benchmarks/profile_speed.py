@@ -1,7 +1,8 @@
 """Profile-likelihood speed on the shipped Windkessel data.
 
 1. The study's workload for one data set: all 9 parameters free (subset a),
-   designs D1-D3, 201 points per profile, on one core (goal <= 30 s).
+   designs D1-D3, 201 points per profile, on one core (BLAS limited to one
+   thread; goal <= 30 s).
 2. The same reduced problem (design D3, subset c, the k3 profile at 5 points)
    solved with hemolib and with a straightforward implementation: chaospy's
    polynomial evaluation inside scipy ``least_squares`` with finite-difference
@@ -20,11 +21,12 @@ from pathlib import Path
 import chaospy
 import numpy as np
 from scipy.optimize import least_squares
+from threadpoolctl import threadpool_limits
 
 from hemolib.datasets import load_dataset
 from hemolib.emulator import fit_emulators
-from hemolib.identifiability import (DESIGNS, EmulatedDesign, block_weights, make_problem,
-                                     profile, run_study, test_data)
+from hemolib.identifiability import (DESIGNS, EmulatedDesign, block_weights, fit_mle,
+                                     make_problem, profile, run_study, test_data)
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "windkessel"
 
@@ -71,8 +73,9 @@ def main() -> None:
     run_study(emulators, data, designs=("D1",), subsets={"a": ()}, n_points=5, n_starts=1,
               progress=False)  # compile or load the kernels
     start = time.perf_counter()
-    run_study(emulators, data, designs=("D1", "D2", "D3"), subsets={"a": ()}, true_theta=truth,
-              n_points=201, progress=False)
+    with threadpool_limits(1):
+        run_study(emulators, data, designs=("D1", "D2", "D3"), subsets={"a": ()}, true_theta=truth,
+                  n_points=201, progress=False)
     print(f"one data set, subset (a), designs D1-D3, 201 points: {time.perf_counter() - start:.1f} s"
           " (one core)")
 
@@ -81,7 +84,6 @@ def main() -> None:
     y = np.concatenate([data[q] for q in outputs])
     fixed = [space.index(n) for n in ("k1", "k2", "Rp1", "Rd1", "CT1")]
     problem = make_problem(model, y, model.block_sizes, fixed=fixed, theta_fixed=truth)
-    from hemolib.identifiability import fit_mle
     fit = fit_mle(problem, n_starts=0, extra_starts=(truth,))
     index = space.index("k3")
     start = time.perf_counter()
@@ -93,7 +95,7 @@ def main() -> None:
     slow = time.perf_counter() - start
     print(f"reduced problem (D3, subset c, k3 profile, 5 points): hemolib {fast * 1e3:.1f} ms, "
           f"straightforward {slow:.1f} s, ratio {slow / fast:.0f}x; "
-          f"largest -LL difference {np.max(np.abs(slow_nll - ours.nll)):.2e}")
+          f"-LL straightforward minus hemolib per point: {np.array2string(slow_nll - ours.nll, precision=3)}")
 
 
 if __name__ == "__main__":

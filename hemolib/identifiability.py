@@ -96,14 +96,22 @@ class EmulatedDesign:
         self.block_sizes = tuple(b.shape[0] for b in blocks)
         self.n_components = ems[0].n_components
 
+    def _unit(self, theta: np.ndarray) -> np.ndarray:
+        return (np.asarray(theta, dtype=float) - self.lower) * self._scale - 1.0
+
     def evaluate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Series (n,) and Jacobian (n, P) with respect to theta' at one point."""
-        u = (np.asarray(theta, dtype=float) - self.lower) * self._scale - 1.0
         parent, var, deg, _ = self._tree
-        g = _tree_gradient(u, self.degree, parent, var, deg)
+        g = _tree_gradient(self._unit(theta), self.degree, parent, var, deg)
         out = self._coef @ g[self._first_leaf:]  # scores and their gradients in u
         return (self._mean + self._components @ out[:, 0],
                 self._components @ (out[:, 1:] * self._scale))
+
+    def values(self, theta: np.ndarray) -> np.ndarray:
+        """Series (n,) at one point, without the Jacobian (several times cheaper)."""
+        parent, var, deg, _ = self._tree
+        g = _tree_products(self._unit(theta), self.degree, parent, var, deg)
+        return self._mean + self._components @ (self._coef @ g[self._first_leaf:])
 
 
 @njit(cache=True, error_model="numpy")
@@ -152,6 +160,21 @@ def _tree_gradient(u, degree, parent, var, deg):
     return g
 
 
+@njit(cache=True, error_model="numpy")
+def _tree_products(u, degree, parent, var, deg):
+    """Partial products of every tree node at one point u (P,) (column 0 of
+    :func:`_tree_gradient`)."""
+    values, _ = _legendre_point(u, degree)
+    g = np.empty(parent.size)
+    g[0] = 1.0
+    for j in range(1, parent.size):
+        p, v, e = parent[j], var[j], deg[j]
+        if p < 0 or v < 0 or e < 0:  # never: lets the compiler drop index wraparound
+            continue
+        g[j] = g[p] * values[v, e]
+    return g
+
+
 @dataclass(frozen=True)
 class Problem:
     """A weighted least-squares problem: model, data, free and fixed parameters.
@@ -159,7 +182,8 @@ class Problem:
     Attributes
     ----------
     model : object
-        ``dim``, ``lower``, ``upper`` and ``evaluate(theta) -> (values, jacobian)``.
+        ``dim``, ``lower``, ``upper`` and ``evaluate(theta) -> (values, jacobian)``;
+        optionally ``values(theta)``, used where the Jacobian is not needed.
     data : numpy.ndarray
         (n,) measurements, the design's blocks one after the other.
     weights : numpy.ndarray
@@ -183,21 +207,27 @@ class Problem:
         theta[self.free] = x
         return theta
 
-    def _evaluate(self, x: np.ndarray):
-        """Model values and Jacobian at ``x``, reusing the last evaluation (the optimiser
-        asks for the residuals and the Jacobian at the same point)."""
+    def _evaluate(self, x: np.ndarray, with_jacobian: bool):
+        """Model values and (if asked for) Jacobian at ``x``, reusing the last evaluation
+        (optimisers ask for the residuals and the Jacobian at the same point)."""
         x = np.asarray(x, dtype=float)
-        if self._last.get("x") is None or not np.array_equal(self._last["x"], x):
-            self._last["x"] = x.copy()
-            self._last["values"] = self.model.evaluate(self.full(x))
-        return self._last["values"]
+        last = self._last
+        if last.get("x") is None or not np.array_equal(last["x"], x):
+            last.clear()
+            last["x"] = x.copy()
+        if with_jacobian or not hasattr(self.model, "values"):
+            if "jac" not in last:
+                last["values"], last["jac"] = self.model.evaluate(self.full(x))
+        elif "values" not in last:
+            last["values"] = self.model.values(self.full(x))
+        return last["values"], last.get("jac")
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        values, _ = self._evaluate(x)
+        values, _ = self._evaluate(x, with_jacobian=False)
         return (self.data - values) * self.weights
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        _, jac = self._evaluate(x)
+        _, jac = self._evaluate(x, with_jacobian=True)
         return -jac[:, self.free] * self.weights[:, None]
 
     def nll(self, x: np.ndarray) -> float:
@@ -301,6 +331,44 @@ LM_CONVERGED = 1
 LM_MAX_ITERATIONS = 0
 
 
+@njit(cache=True, error_model="numpy")
+def _damped_step(normal, grad, damping, keep):
+    """Levenberg-Marquardt step -(N + diag(damping))^-1 g over the ``keep`` variables
+    (zero for the others), by Gaussian elimination with partial pivoting."""
+    n = grad.size
+    index = np.flatnonzero(keep)
+    k = index.size
+    a = np.empty((k, k))
+    b = np.empty(k)
+    for i in range(k):
+        for j in range(k):
+            a[i, j] = normal[index[i], index[j]]
+        a[i, i] += damping[index[i]]
+        b[i] = -grad[index[i]]
+    for col in range(k):
+        piv = col
+        for r in range(col + 1, k):
+            if abs(a[r, col]) > abs(a[piv, col]):
+                piv = r
+        if piv != col:
+            for c in range(k):
+                a[col, c], a[piv, c] = a[piv, c], a[col, c]
+            b[col], b[piv] = b[piv], b[col]
+        for r in range(col + 1, k):
+            fac = a[r, col] / a[col, col]
+            for c in range(col, k):
+                a[r, c] -= fac * a[col, c]
+            b[r] -= fac * b[col]
+    step = np.zeros(n)
+    for r in range(k - 1, -1, -1):
+        acc = b[r]
+        for c in range(r + 1, k):
+            acc -= a[r, c] * b[c]
+        b[r] = acc / a[r, r]
+        step[index[r]] = b[r]
+    return step
+
+
 def refine(problem: Problem, x0: np.ndarray, max_iterations: int = 100, tol: float = 1e-9
            ) -> tuple[np.ndarray, float, int]:
     """Bounded Levenberg-Marquardt from a nearby start (the profiles' warm-started fits).
@@ -330,15 +398,10 @@ def refine(problem: Problem, x0: np.ndarray, max_iterations: int = 100, tol: flo
         grad = jac.T @ r
         normal = jac.T @ jac
         # variables at a bound whose gradient pushes outward stay there
-        active = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
-        scale = np.maximum(np.diag(normal), 1e-30)
+        keep = ~(((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)))
+        scale = np.maximum(normal.diagonal(), 1e-30)
         while True:
-            system = normal + damping * np.diag(scale)
-            step = np.zeros_like(x)
-            keep = ~active
-            if keep.any():
-                step[keep] = -np.linalg.solve(system[np.ix_(keep, keep)], grad[keep])
-            trial = np.clip(x + step, lo, hi)
+            trial = np.clip(x + _damped_step(normal, grad, damping * scale, keep), lo, hi)
             if abs(float(grad @ (trial - x))) <= tol * (1.0 + cost):
                 return x, cost, LM_CONVERGED  # the model predicts no further decrease
             r_trial = problem.residuals(trial)
