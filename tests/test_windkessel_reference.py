@@ -75,6 +75,16 @@ def test_full_resolution_runs(mode, runs, reference_inflow):
             assert relative_error(getattr(result, q), runs[q][row]) <= tol, (row, q)
 
 
+def test_reference_scheme_balances_mean_flow_only_to_first_order(runs):
+    """The reference's own output cycles show the mean inflow/outflow imbalance that
+    test_windkessel_physics measures for hemolib (1e-6 to 3e-5 relative): its
+    characteristic boundary updates are not in conservation form."""
+    flow = runs["flow"][runs["ok"]]
+    inflow = flow[:, 0, 0].mean(axis=-1)
+    imbalance = np.abs(inflow - flow[:, 1, 2].mean(axis=-1) - flow[:, 2, 2].mean(axis=-1)) / inflow
+    assert np.all((imbalance > 1e-6) & (imbalance < 1e-4))
+
+
 def test_capped_run_raises_in_reference_mode(runs, reference_inflow):
     """Run 8 hits the reference's 100-cycle cap; hemolib raises instead of returning it."""
     (capped,) = np.flatnonzero(~runs["converged"])
