@@ -22,7 +22,6 @@ from .errors import DatasetError
 from .parameters import ParameterSpace, parameter_space
 
 QUANTITIES = ("pressure", "flow", "area")
-VESSELS = ("MPA", "LPA", "RPA")
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,32 +168,33 @@ def sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def atomic_savez(path: str | os.PathLike, **arrays: np.ndarray) -> None:
-    """``numpy.savez_compressed`` to a temporary file in the same folder, then rename."""
+def _atomic_write(path: str | os.PathLike, mode: str, write) -> None:
+    """Call ``write(handle)`` on a temporary file in the same folder, then rename it to ``path``."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez_compressed(handle, **arrays)
+        with os.fdopen(fd, mode) as handle:
+            write(handle)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_savez(path: str | os.PathLike, **arrays: np.ndarray) -> None:
+    """``numpy.savez_compressed`` to a temporary file in the same folder, then rename."""
+    _atomic_write(path, "wb", lambda handle: np.savez_compressed(handle, **arrays))
+
+
+def atomic_save(path: str | os.PathLike, array: np.ndarray) -> None:
+    """``numpy.save`` to a temporary file in the same folder, then rename."""
+    _atomic_write(path, "wb", lambda handle: np.save(handle, array))
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to a temporary file in the same folder, then rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    _atomic_write(path, "w", lambda handle: handle.write(text))
 
 
 def git_commit() -> str | None:

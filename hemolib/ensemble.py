@@ -36,12 +36,12 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from . import __version__
-from .datasets import QUANTITIES, Dataset, atomic_savez, atomic_write_text, git_commit
+from .datasets import QUANTITIES, Dataset, atomic_save, atomic_savez, atomic_write_text, git_commit
 from .errors import DatasetError, HemolibError
 from .parameters import check_model, parameter_space
 from .simulator import SolverSettings, preset, simulate
 from .simulator.inflow import inflow_samples
-from .simulator.result import CONDENSED_SAMPLES
+from .simulator.result import CONDENSED_SAMPLES, condensed_slice
 
 MAX_POOL_RESTARTS = 3
 """How often a broken local process pool is replaced before the run stops."""
@@ -52,11 +52,9 @@ class _Task:
     """One chunk of work, picklable for any executor."""
 
     model: str
-    settings: dict
+    settings: SolverSettings
     inflow: np.ndarray
-    first: int
     params: np.ndarray
-    names: tuple[str, ...]
 
 
 def _simulate_chunk(task: _Task) -> dict[str, np.ndarray]:
@@ -65,25 +63,23 @@ def _simulate_chunk(task: _Task) -> dict[str, np.ndarray]:
     shape = (n, 3, CONDENSED_SAMPLES)
     out = {q: np.full(shape, np.nan) for q in QUANTITIES}
     out.update(ok=np.zeros(n, bool), error=np.full(n, "", dtype=object),
-               cycles=np.full(n, -1), seconds=np.zeros(n), t=np.full(CONDENSED_SAMPLES, np.nan))
-    settings = SolverSettings.from_dict(task.settings)
+               cycles=np.full(n, -1), seconds=np.zeros(n))
+    space = parameter_space(task.model)
     for i, row in enumerate(task.params):
         start = time.perf_counter()
         try:
-            result = simulate(task.model, dict(zip(task.names, row.tolist())), inflow=task.inflow,
-                              settings=settings)
+            result = simulate(task.model, space.as_dict(row), inflow=task.inflow,
+                              settings=task.settings)
         except HemolibError as exc:
             out["error"][i] = f"{type(exc).__name__}: {exc}"
         else:
             condensed = result.condensed()
             for q in QUANTITIES:
                 out[q][i] = getattr(condensed, q)
-            out["t"] = condensed.t
             out["ok"][i] = True
             out["cycles"][i] = result.cycles
         out["seconds"][i] = time.perf_counter() - start
     out["error"] = out["error"].astype(str)
-    out["first"] = np.array(task.first)
     return out
 
 
@@ -108,11 +104,14 @@ def _open_store(store: Path, record: dict, params: np.ndarray) -> None:
                 f"the store {str(store)!r} holds a different ensemble ({', '.join(changed)} "
                 "changed); use another store folder, or delete this one to start afresh")
         return
-    tmp = store / "design.npy.tmp"
-    with open(tmp, "wb") as handle:
-        np.save(handle, params)
-    os.replace(tmp, store / "design.npy")
+    atomic_save(store / "design.npy", params)
     atomic_write_text(design, json.dumps(record, indent=2, sort_keys=True) + "\n")
+
+
+def _stored_chunk_size(store: Path) -> int | None:
+    """Chunk size of an existing store (so that resuming with other workers fits it)."""
+    design = store / "design.json"
+    return json.loads(design.read_text())["chunk_size"] if design.exists() else None
 
 
 def _chunk_path(store: Path, index: int) -> Path:
@@ -154,7 +153,8 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
     workers : int, optional
         Processes of the default pool (default ``os.cpu_count()``).
     chunk_size : int, optional
-        Rows per chunk file (default: about 4 chunks per worker, at most 50).
+        Rows per chunk file (default: that of an existing store, else about 4
+        chunks per worker, at most 50).
     seed : int, optional
         Seed of the design, recorded in the manifest.
     out : path, optional
@@ -180,17 +180,16 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
     samples = inflow_samples(inflow, settings)
     workers = workers or os.cpu_count() or 1
     n = params.shape[0]
-    chunk_size = chunk_size or max(1, min(50, -(-n // (4 * workers))))
-    record = _design_record(model, params, settings, samples, chunk_size)
     store = Path(store)
+    chunk_size = chunk_size or _stored_chunk_size(store) or max(1, min(50, -(-n // (4 * workers))))
+    record = _design_record(model, params, settings, samples, chunk_size)
     _open_store(store, record, params)
     n_chunks = -(-n // chunk_size)
-    settings_dict = settings.to_dict()
 
     def tasks(indices: Iterable[int]):
         for i in indices:
             rows = params[i * chunk_size: (i + 1) * chunk_size]
-            yield i, _Task(model, settings_dict, samples, i * chunk_size, rows, space.names)
+            yield i, _Task(model, settings, samples, rows)
 
     start = time.perf_counter()
     missing = _missing_chunks(store, n_chunks)
@@ -259,7 +258,8 @@ def assemble(store: str | os.PathLike, n_chunks: int | None = None) -> Dataset:
             parts.append({k: data[k] for k in data.files})
     merged = {k: np.concatenate([p[k] for p in parts]) for k in
               ("pressure", "flow", "area", "ok", "error", "cycles", "seconds")}
-    t = next((p["t"] for p in parts if np.all(np.isfinite(p["t"]))), parts[0]["t"])
+    settings = SolverSettings.from_dict(record["settings"])
+    t = settings.output_times[condensed_slice(settings.outputs_per_period)]
     space = parameter_space(record["model"])
     return Dataset(model=record["model"], params=params, param_names=space.names, t=t,
                    manifest={"settings": record["settings"]}, **merged)

@@ -70,8 +70,10 @@ def test_resume_after_killing_the_run(tmp_path, uninterrupted):
     done = sorted(store.glob("chunk-*.npz"))
     assert 2 <= len(done) < 8, "the run must be interrupted part-way"
     before = {p.name: p.stat().st_mtime_ns for p in done}
-    resumed = run_ensemble("windkessel", design(16), store=store, settings=COARSE, workers=2,
-                           chunk_size=2, progress=False)
+    # another worker count, chunk size not given: the store's chunk size (2, not the default 4)
+    resumed = run_ensemble("windkessel", design(16), store=store, settings=COARSE, workers=1,
+                           progress=False)
+    assert resumed.manifest["chunk_size"] == 2
     assert {p.name: p.stat().st_mtime_ns for p in done} == before  # finished chunks not redone
     assert not list(store.glob("*.tmp"))
     assert_same(resumed, uninterrupted)
@@ -125,6 +127,16 @@ def test_failures_are_recorded(tmp_path):
     assert ds.error[2].startswith("ParameterError: parameter Rp2 = -1")
     assert np.all(np.isnan(ds.pressure[1])) and ds.cycles[1] == -1
     assert np.all(np.isfinite(ds.pressure[[0, 3]]))
+
+
+def test_all_failed_ensemble_still_has_its_instants(tmp_path, uninterrupted):
+    params = design(2)
+    params[:, 0] = 5e9  # k1 outside the bounds: every sample fails
+    ds = run_ensemble("windkessel", params, store=tmp_path / "store", settings=COARSE, workers=1,
+                      progress=False)
+    assert ds.n_failed == 2
+    np.testing.assert_allclose(ds.t, uninterrupted.t, rtol=1e-15)
+    np.testing.assert_allclose(ds.t, (1 + 16 * np.arange(32)) * 0.9 / 512, rtol=1e-12)
 
 
 def test_changed_design_or_settings_refused(tmp_path):

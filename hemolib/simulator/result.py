@@ -11,6 +11,14 @@ from .grid import LOCATIONS
 from .settings import SolverSettings
 
 CONDENSED_SAMPLES = 32
+
+
+def condensed_slice(n: int) -> slice:
+    """Every (n/32)-th of n output instants, from the first: the study's 32 samples."""
+    if n % CONDENSED_SAMPLES:
+        raise SettingsError(f"{n} outputs per period cannot be condensed to "
+                            f"{CONDENSED_SAMPLES} samples; use a multiple of 32")
+    return slice(0, None, n // CONDENSED_SAMPLES)
 """Samples per cycle of the condensed midpoint series the analysis uses."""
 
 
@@ -86,11 +94,7 @@ class SimulationResult:
         t_m = (1 + 16 m) T/512, for the structured tree t_m = (1 + 32 m) T/1024,
         m = 0..31.
         """
-        n = self.t.size
-        if n % CONDENSED_SAMPLES:
-            raise SettingsError(f"{n} outputs per period cannot be condensed to "
-                                f"{CONDENSED_SAMPLES} samples; use a multiple of 32")
-        s = slice(0, None, n // CONDENSED_SAMPLES)
+        s = condensed_slice(self.t.size)
         return CondensedResult(self.t[s], self.pressure[:, 1, s], self.flow[:, 1, s],
                                self.area[:, 1, s])
 

@@ -90,10 +90,9 @@ def simulate(model: str, params: Mapping[str, float], *,
         periodicity = float(np.sum((records[0, 0, 0] - last[0, 0, 0]) ** 2))
     else:
         records, cycles = last, cycles - 1
-        periodicity = sse[-1] if sse else float("nan")
-    m_out = settings.outputs_per_period
+        periodicity = sse[-1]  # max_cycles >= 2, so at least one test value exists
     return SimulationResult(
-        t=np.arange(1, m_out + 1) * (settings.period / m_out),
+        t=settings.output_times,
         pressure=records[0], flow=records[1], area=records[2], x=grid.x_out,
         cycles=cycles, converged=converged, sse=tuple(sse),
         periodicity=periodicity, model=model, params=values,

@@ -31,6 +31,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal, Mapping
 
+import numpy as np
+
 from ..errors import SettingsError
 
 MMHG = 1333.22
@@ -256,6 +258,12 @@ class SolverSettings:
     def steps_per_output(self) -> int:
         """Time steps between two output instants."""
         return self.steps_per_period // self.outputs_per_period
+
+    @property
+    def output_times(self) -> np.ndarray:
+        """(T,) output instants [s] into the output cycle, j T/T_out for j = 1..T_out."""
+        m = self.outputs_per_period
+        return np.arange(1, m + 1) * (self.period / m)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form of the settings (JSON serialisable)."""
