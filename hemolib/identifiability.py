@@ -32,7 +32,8 @@ from numba import njit
 from scipy.optimize import least_squares
 from scipy.stats import chi2, qmc
 
-from .emulator import EmulatorSet
+from .datasets import atomic_savez
+from .emulator import DEFAULT_OUTPUTS, EmulatorSet, training_mask
 from .errors import HemolibError
 
 DESIGNS = {"D1": ("P1",), "D2": ("P1", "A2", "A3"), "D3": ("P1", "Q2", "Q3")}
@@ -444,8 +445,8 @@ def fit_mle(problem: Problem, n_starts: int = 10, seed: int = 0, extra_starts: S
         Function evaluations per start.
     """
     lo, hi = problem.bounds
-    starts = [lo + (hi - lo) * qmc.LatinHypercube(d=len(lo), seed=np.random.default_rng(seed))
-              .random(n_starts)[i] for i in range(n_starts)] if n_starts else []
+    design = qmc.LatinHypercube(d=len(lo), seed=np.random.default_rng(seed)).random(n_starts)
+    starts = list(lo + (hi - lo) * design)
     starts += [np.asarray(s, dtype=float)[problem.free] for s in extra_starts]
     if not starts:
         raise HemolibError("fit_mle needs n_starts > 0 or extra_starts")
@@ -734,20 +735,16 @@ def summary_rows(results: Sequence[StudyResult], space, dataset: int) -> list[di
 def default_datasets(test, n: int = 5) -> list[int]:
     """Test rows profiled by the notebooks: the first ``n`` successful ones inside the
     training filter (the emulators are validated there)."""
-    from .emulator import training_mask
-
     return [int(i) for i in np.flatnonzero(training_mask(test))[:n]]
 
 
-def test_data(test, row: int, outputs: Sequence[str] = ("P1", "Q2", "Q3", "A2", "A3")) -> dict:
+def test_data(test, row: int, outputs: Sequence[str] = DEFAULT_OUTPUTS) -> dict:
     """{qoi: (32,) series} of one row of a data set."""
     return {q: test.series(q)[row] for q in outputs}
 
 
 def save_studies(path, studies: dict, space) -> None:
     """Write {dataset row: [StudyResult]} to an npz file (profiles with their fits)."""
-    from .datasets import atomic_savez
-
     arrays, index = {}, []
     for row, results in studies.items():
         for result in results:

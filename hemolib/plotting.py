@@ -228,7 +228,7 @@ def plot_profile_predictions(result, design_model, data, index: int, space, outp
     for value, theta in zip(prof.grid, prof.theta):
         if not np.all(np.isfinite(theta)):
             continue
-        series = design_model.evaluate(theta)[0][block]
+        series = design_model.values(theta)[block]
         inside = lo <= value <= hi
         colour = cmap((value - prof.grid[0]) / (prof.grid[-1] - prof.grid[0])) if inside else "0.8"
         ax.plot(series, color=colour, lw=0.8, zorder=2 if inside else 1)

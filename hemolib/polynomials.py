@@ -18,10 +18,12 @@ at few points at a time, come from a numba loop over the same tree.
 
 from __future__ import annotations
 
+import functools
+
 import chaospy
 import numpy as np
 from numba import njit
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 
 def multi_indices(dim: int, degree: int) -> np.ndarray:
@@ -56,6 +58,12 @@ def legendre(u: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
         dp[..., n + 1] = dp[..., n - 1] + (2 * n + 1) * p[..., n]
     norm = np.sqrt(2.0 * np.arange(degree + 1) + 1.0)
     return p * norm, dp * norm
+
+
+@functools.cache
+def _blas_controller() -> ThreadpoolController:
+    """One controller for the process: scanning the loaded libraries costs milliseconds."""
+    return ThreadpoolController()
 
 
 class TensorBasis:
@@ -107,7 +115,7 @@ class TensorBasis:
         out = np.empty((coef_sorted.shape[0], n))
         buffer = np.empty((self.size, min(self.CHUNK, n)))
         # multi-threaded BLAS is several times slower than one thread at these shapes
-        with threadpool_limits(limits=1, user_api="blas"):
+        with _blas_controller().limit(limits=1, user_api="blas"):
             for i in range(0, n, self.CHUNK):
                 chunk = values[:, :, i: i + self.CHUNK]
                 width = chunk.shape[2]

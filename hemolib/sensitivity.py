@@ -91,7 +91,8 @@ def _masks(indices: np.ndarray, first_order_degree: int | None = None):
     return pure.T, nonzero.T
 
 
-def coefficient_indices(coefficients: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def coefficient_indices(coefficients: np.ndarray, indices: np.ndarray,
+                        first_order_degree: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """First- and total-order indices of orthonormal expansions from their coefficients.
 
     Parameters
@@ -100,6 +101,8 @@ def coefficient_indices(coefficients: np.ndarray, indices: np.ndarray) -> tuple[
         (m, K) coefficients of m expansions.
     indices : numpy.ndarray
         (K, P) multi-indices; the constant term (all zeros) is ignored.
+    first_order_degree : int, optional
+        Keep only pure terms of degree <= this in the first-order sums.
 
     Returns
     -------
@@ -118,7 +121,7 @@ def coefficient_indices(coefficients: np.ndarray, indices: np.ndarray) -> tuple[
     variance = squared[:, ~constant].sum(axis=1)
     if np.any(variance <= 0):
         raise HemolibError("an expansion has zero variance: its Sobol' indices are undefined")
-    pure, containing = _masks(indices)
+    pure, containing = _masks(indices, first_order_degree)
     return (squared @ pure.T) / variance[:, None], (squared @ containing.T) / variance[:, None]
 
 
@@ -161,31 +164,23 @@ def pointwise_sobol(emulator: PCAPCE, method: str = "exact", t: np.ndarray | Non
     z = emulator.coefficients_
     eta = emulator.components_  # (q, T)
     indices = emulator.multi_indices_
-    constant = np.all(indices == 0, axis=1)
     if method == "exact":
-        b = z[:, ~constant].T @ eta  # (K-1, T)
-        pure, containing = _masks(indices[~constant])
-        squared = b**2
-        variance = squared.sum(axis=0)
-        first = ((pure @ squared) / variance).T  # (T, P)
-        total = ((containing @ squared) / variance).T
+        first, total = coefficient_indices((z.T @ eta).T, indices)  # b_alpha(t) per instant
     elif method == "paper":
         pure, containing = _masks(indices, first_order_degree)
-        squared = z**2
-        d = squared[:, ~constant].sum(axis=1)
-        s_first = (squared @ pure.T) / d[:, None]  # (q, P)
-        s_total = (squared @ containing.T) / d[:, None]
+        s_first, s_total = coefficient_indices(z, indices, first_order_degree)  # (q, P)
         v = emulator.score_variance_
         var_y = emulator.output_variance_
         first = np.empty((eta.shape[1], indices.shape[1]))
         total = np.empty_like(first)
         upper = np.triu_indices(len(z), k=1)
+        pairs = eta[upper[0]] * eta[upper[1]]  # (pairs, T)
+        eta2 = eta**2
         for i in range(indices.shape[1]):
             cross_first = (z[:, pure[i]] @ z[:, pure[i]].T)[upper]
             cross_total = (z[:, containing[i]] @ z[:, containing[i]].T)[upper]
-            pairs = eta[upper[0]] * eta[upper[1]]  # (pairs, T)
-            first[:, i] = ((s_first[:, i] * v) @ eta**2 + 2 * cross_first @ pairs) / var_y
-            total[:, i] = 1 - (((1 - s_total[:, i]) * v) @ eta**2 + 2 * cross_total @ pairs) / var_y
+            first[:, i] = ((s_first[:, i] * v) @ eta2 + 2 * cross_first @ pairs) / var_y
+            total[:, i] = 1 - (((1 - s_total[:, i]) * v) @ eta2 + 2 * cross_total @ pairs) / var_y
     else:
         raise HemolibError(f"unknown method {method!r}; use 'exact' or 'paper'")
     return SobolResult(tuple(emulator.space.names), first, total, "time", t)

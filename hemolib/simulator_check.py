@@ -14,6 +14,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from .emulator import DEFAULT_OUTPUTS
 from .identifiability import (DESIGNS, Profile, StudyResult, block_weights, confidence_interval)
 
 
@@ -89,7 +90,7 @@ def ensemble_simulator(model: str, store_root: str | Path, workers: int | None =
         store = Path(store_root) / f"{model}-{digest}"
         ds = run_ensemble(model, params, store=store, workers=workers, settings=settings,
                           progress=progress)
-        return {q: ds.series(q) for q in ("P1", "Q2", "Q3", "A2", "A3")}
+        return {q: ds.series(q) for q in DEFAULT_OUTPUTS}
 
     return simulate_table
 

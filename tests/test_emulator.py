@@ -150,6 +150,18 @@ def test_fit_emulators_and_filter(small_dataset):
     values, jac = emulators.jacobian(ds.params[:1])
     np.testing.assert_allclose(values["P1"], joint["P1"][:1], rtol=1e-12)
     np.testing.assert_allclose(jac["Q3"], emulators["Q3"].jacobian(ds.params[:1]), rtol=1e-12)
+    # and against central differences of the joint prediction in theta'
+    space = emulators.space
+    theta = space.to_theta(ds.params[0])
+    step = 1e-6 * (space.theta_bounds[:, 1] - space.theta_bounds[:, 0])
+    for i in range(space.dim):
+        up, down = theta.copy(), theta.copy()
+        up[i] += step[i]
+        down[i] -= step[i]
+        plus = emulators.predict(space.from_theta(up)[None])["Q3"][0]
+        minus = emulators.predict(space.from_theta(down)[None])["Q3"][0]
+        np.testing.assert_allclose(jac["Q3"][0, :, i], (plus - minus) / (2 * step[i]),
+                                   rtol=1e-5, atol=1e-6 * np.max(np.abs(values["Q3"])))
     # the structured-tree filter: pulse pressure >= 6 mmHg and maximum <= 100 mmHg
     tree = dataclasses.replace(ds, model="structured-tree")
     mpa = ds.pressure[:, 0]

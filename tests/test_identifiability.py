@@ -105,6 +105,7 @@ def test_design_model_matches_emulators(emulated):
     x = space.sample(3, seed=5)
     for row in x:
         values, jac = design.evaluate(space.to_theta(row))
+        np.testing.assert_allclose(design.values(space.to_theta(row)), values, rtol=1e-12)
         expected, jacobians = ems.jacobian(row[None])
         np.testing.assert_allclose(values, np.concatenate([expected[q][0] for q in design.outputs]),
                                    rtol=1e-12)

@@ -121,3 +121,7 @@ def test_result_helpers(fitted):
     assert set(table) == {"S1", "ST"} and len(table["ST"]["x1"]) == 3
     ranking = result.ranking(0)
     assert [v for _, v in ranking] == sorted((v for _, v in ranking), reverse=True)
+    # names stay paired with their own indices
+    assert ranking == sorted(zip(result.names, result.total[0].tolist()), key=lambda p: -p[1])
+    assert result.ranking() == sorted(zip(result.names, result.total.mean(axis=0).tolist()),
+                                      key=lambda p: -p[1])

@@ -72,6 +72,7 @@ def test_stride_and_failed_simulations(study):
             centre = int(np.argmin(np.abs(prof.grid - prof.mle)))
             assert prof.grid[centre] in sim.grid  # the MLE's grid point is always kept
             assert sim.grid.size <= -(-prof.grid.size // 4) + 1
+        assert any(np.isnan(sim.nll).any() for sim in profiles.values())  # failures kept as NaN
     summary = compare({r.design: r.profiles for r in results}, simulated, space)
     assert all(e["simulator_class"] in ("identifiable", "practically non-identifiable",
                                         "non-identifiable")
