@@ -33,10 +33,10 @@ from hemolib.ensemble import run_ensemble
 
 def plain_loop(model: str, params: np.ndarray) -> float:
     """Seconds to simulate every row of ``params`` in this process."""
-    names = parameter_space(model).names
+    space = parameter_space(model)
     start = time.perf_counter()
     for row in params:
-        simulate(model, dict(zip(names, row)))
+        simulate(model, space.as_dict(row))
     return time.perf_counter() - start
 
 

@@ -34,6 +34,7 @@ import numpy as np
 from timing import reference_arguments
 
 from hemolib import simulate
+from hemolib.datasets import QUANTITIES
 from hemolib.network import pulmonary_network
 from hemolib.simulator.run import _tree_outlets, _windkessel_outlets
 from hemolib.simulator.settings import preset
@@ -42,9 +43,6 @@ CASES = {
     "windkessel": ("wk_reference_runs.npz", "windkessel-reference", "windkessel"),
     "structured-tree": ("st_reference_runs.npz", "structured-tree-reference", "structured-tree"),
 }
-
-
-QUANTITIES = ("pressure", "flow", "area")
 
 
 def run_all(model, rows, reference, settings, inflow):
