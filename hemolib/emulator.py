@@ -17,6 +17,7 @@ evaluation of the basis.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Iterator, Sequence
 
@@ -201,15 +202,10 @@ class LeastSquares:
         return coef, residual / (1.0 - self.leverage)[:, None]
 
 
-_BASES: dict[tuple[int, int], TensorBasis] = {}
-
-
+@functools.cache
 def _basis(dim: int, degree: int) -> TensorBasis:
     """A shared :class:`TensorBasis` per (dim, degree)."""
-    key = (dim, degree)
-    if key not in _BASES:
-        _BASES[key] = TensorBasis(dim, degree)
-    return _BASES[key]
+    return TensorBasis(dim, degree)
 
 
 def training_mask(dataset: Dataset, training_filter: str | None = "default") -> np.ndarray:

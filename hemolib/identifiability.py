@@ -700,10 +700,7 @@ def run_study(emulators: EmulatorSet, data: dict, designs: Sequence[str] = ("D1"
             results.append(result)
             tasks += [(result, (problem, sub_fit, int(i), n_points, full_range)) for i in free]
     bar = tqdm(total=len(tasks), disable=not progress, desc="profiles", unit="profile")
-    if executor is None:
-        outcomes = map(_profile_task, (t for _, t in tasks))
-    else:
-        outcomes = executor.map(_profile_task, [t for _, t in tasks])
+    outcomes = (map if executor is None else executor.map)(_profile_task, [t for _, t in tasks])
     for (result, _), prof in zip(tasks, outcomes):
         result.profiles[prof.index] = prof
         result.intervals[prof.index] = confidence_interval(prof)

@@ -67,12 +67,12 @@ def reevaluate(results: Sequence[StudyResult], space, data: dict,
         weights = block_weights(y, [len(data[q]) for q in outputs])
         model_y = np.concatenate([simulated[q] for q in outputs], axis=1)
         nll_all = 0.5 * np.sum(((y - model_y) * weights) ** 2, axis=1)
+        nll_fit = float(nll_all[lookup[result.fit.theta.tobytes()]])
         profiles = {}
         for index, prof in result.profiles.items():
             rows = [lookup.get(theta.tobytes()) for theta in prof.theta]
             keep = np.array([r is not None for r in rows])
             nll = np.array([nll_all[r] for r in rows if r is not None])
-            nll_fit = float(nll_all[lookup[result.fit.theta.tobytes()]])
             profiles[index] = Profile(index, prof.grid[keep], nll, prof.theta[keep],
                                       prof.status[keep], prof.mle, nll_fit)
         out[result.design] = profiles
