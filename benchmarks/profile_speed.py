@@ -1,13 +1,14 @@
 """Profile-likelihood speed on the shipped Windkessel data.
 
 1. The study's workload for one data set: all 9 parameters free (subset a),
-   designs D1-D3, 201 points per profile, on one core (BLAS limited to one
-   thread; goal <= 30 s).
-2. The same reduced problem (design D3, subset c, the k3 profile at 5 points)
-   solved with hemolib and with a straightforward implementation: chaospy's
-   polynomial evaluation inside scipy ``least_squares`` with finite-difference
-   Jacobians, both on one core (hemolib's time is the best of 5 calls); the
-   ratio of the two (goal >= 100x).
+   designs D1-D3, robust profiles over the whole bounds with the defaults of
+   :class:`hemolib.identifiability.ProfileOptions`, on one core (BLAS limited
+   to one thread; goal <= 45 s).
+2. One conditional fit of the reduced problem (design D3, subset c, k3 fixed at
+   5 values) with hemolib's compiled fit and with a straightforward
+   implementation: chaospy's polynomial evaluation inside scipy
+   ``least_squares`` with finite-difference Jacobians, both on one core
+   (hemolib's time is the best of 5 calls); the ratio (goal >= 100x).
 
 Usage::
 
@@ -27,8 +28,8 @@ from timing import best_time
 
 from hemolib.datasets import load_dataset
 from hemolib.emulator import fit_emulators
-from hemolib.identifiability import (DESIGNS, EmulatedDesign, block_weights, fit_mle,
-                                     make_problem, profile, run_study, test_data)
+from hemolib.identifiability import (DESIGNS, EmulatedDesign, ProfileOptions, block_weights,
+                                     fit_mle, make_problem, refine, run_study, test_data)
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "windkessel"
 
@@ -66,20 +67,34 @@ def straightforward_profile(emulators, outputs, data, theta_hat, index, free, gr
     return np.array(nll)
 
 
+def conditional_fits(problem, fit, index, grid):
+    """The profile's fits of hemolib: one compiled fit per value, warm-started like a walk."""
+    others = problem.free[problem.free != index]
+    theta = fit.theta.copy()
+    nll = []
+    for value in grid:
+        theta[index] = value
+        sub = problem.with_free(others, theta)
+        x, cost, _ = refine(sub, theta[others])
+        theta[others] = x
+        nll.append(cost)
+    return np.array(nll)
+
+
 def main() -> None:
     emulators = fit_emulators(load_dataset(DATA / "train.npz"))
     test = load_dataset(DATA / "test.npz")
     space = emulators.space
     data = test_data(test, 0)
     truth = space.to_theta(test.params[0])
-    run_study(emulators, data, designs=("D1",), subsets={"a": ()}, n_points=5, n_starts=1,
-              progress=False)  # compile or load the kernels
+    run_study(emulators, data, designs=("D1",), subsets={"a": ()}, n_starts=1, progress=False,
+              options=ProfileOptions(n_points=5, max_rounds=1))  # compile or load the kernels
     start = time.perf_counter()
     with threadpool_limits(1):
         run_study(emulators, data, designs=("D1", "D2", "D3"), subsets={"a": ()}, true_theta=truth,
-                  n_points=201, progress=False)
-    print(f"one data set, subset (a), designs D1-D3, 201 points: {time.perf_counter() - start:.1f} s"
-          " (one core)")
+                  progress=False)
+    print(f"one data set, subset (a), designs D1-D3, robust profiles over the whole bounds: "
+          f"{time.perf_counter() - start:.1f} s (one core)")
 
     outputs = DESIGNS["D3"]
     model = EmulatedDesign(emulators, outputs)
@@ -88,15 +103,16 @@ def main() -> None:
     problem = make_problem(model, y, model.block_sizes, fixed=fixed, theta_fixed=truth)
     fit = fit_mle(problem, n_starts=0, extra_starts=(truth,))
     index = space.index("k3")
+    grid = fit.theta[index] + np.linspace(-0.5, 0.5, 5)
     with threadpool_limits(1):
-        fast, ours = best_time(lambda: profile(problem, fit, index, n_points=5), repeats=5)
+        fast, ours = best_time(lambda: conditional_fits(problem, fit, index, grid), repeats=5)
         start = time.perf_counter()
         slow_nll = straightforward_profile(emulators, outputs, data, fit.theta, index,
-                                           problem.free, ours.grid)
+                                           problem.free, grid)
         slow = time.perf_counter() - start
-    print(f"reduced problem (D3, subset c, k3 profile, 5 points): hemolib {fast * 1e3:.1f} ms, "
+    print(f"reduced problem (D3, subset c, k3 at 5 values): hemolib {fast * 1e3:.1f} ms, "
           f"straightforward {slow:.1f} s, ratio {slow / fast:.0f}x; "
-          f"-LL straightforward minus hemolib per point: {np.array2string(slow_nll - ours.nll, precision=3)}")
+          f"-LL straightforward minus hemolib per point: {np.array2string(slow_nll - ours, precision=3)}")
 
 
 if __name__ == "__main__":

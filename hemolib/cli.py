@@ -9,6 +9,8 @@ ensemble
     cluster), resumable, written as a data set (npz + JSON manifest).
 run
     Execute the analysis notebooks headlessly (papermill) into results/.
+check-profiles
+    Check saved profile likelihoods with independent re-fits.
 demo
     Simulate both models at a typical parameter set, print a summary and
     write a figure.
@@ -122,6 +124,33 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_check_profiles(args: argparse.Namespace) -> int:
+    from .identifiability import check_studies
+
+    files = sorted(Path(args.results).glob("*/profiles*.npz"))
+    if not files:
+        raise SystemExit(f"no profiles*.npz under {args.results}/*/; run the notebooks first "
+                         "(python -m hemolib run)")
+    failed = False
+    for path in files:
+        report = check_studies(path, every=args.every, tolerance=args.tolerance,
+                               workers=args.workers, train_path=args.train,
+                               progress=not args.quiet)
+        out = path.with_name(path.stem + "_check.json")
+        out.write_text(json.dumps(report, indent=1) + "\n")
+        ok = not report["improved"] and not report["jumps"]
+        failed |= not ok
+        print(f"{path}: {report['profiles']} profiles, {report['checked_points']} points checked; "
+              f"largest improvement {report['largest']:.3g}; {report['profiles_improved']} "
+              f"profiles improved by more than {args.tolerance:g}, {len(report['jumps'])} with "
+              f"jumps -> {'ok' if ok else 'NOT OK'} ({out})")
+        for item in report["improved"][:20]:
+            print(f"  row {item['dataset']} {item['design']} ({item['subset']}) {item['param']} at "
+                  f"{item['value']:.6g}: -LL {item['nll']:.4g} ({item['above_level']:+.3g} from the "
+                  f"level) lowered by {item['improvement']:.3g}")
+    return 1 if failed else 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .plotting import plot_waveforms
 
@@ -197,6 +226,22 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--only", metavar="01,02", help="comma-separated notebook numbers or names")
     run.add_argument("--results", metavar="DIR", help="output root (default: results/)")
     run.set_defaults(func=cmd_run)
+
+    check = sub.add_parser(
+        "check-profiles", help="check saved profiles: can independent re-fits lower any point?",
+        description="Re-fit every EVERY-th point of every profile in RESULTS/*/profiles*.npz with "
+                    "scipy least_squares from its neighbours' solutions, the MLE and three "
+                    "Latin-hypercube starts, and report improvements of -LL above TOLERANCE and "
+                    "jumps; writes <file>_check.json beside each file. Exit code 1 if any.")
+    check.add_argument("results", nargs="?", default="results", help="results folder (default results)")
+    check.add_argument("--every", type=int, default=5, help="stride of the checked points (default 5)")
+    check.add_argument("--tolerance", type=float, default=0.01,
+                       help="improvement of -LL that counts (default 0.01)")
+    check.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    check.add_argument("--train", metavar="FILE.npz",
+                       help="training set of the emulators, if it moved since the profiles were saved")
+    check.add_argument("--quiet", action="store_true", help="no progress bar")
+    check.set_defaults(func=cmd_check_profiles)
 
     demo = sub.add_parser("demo", help="simulate both models once, print a summary, write a figure")
     demo.add_argument("--out", default="results/demo", metavar="DIR",

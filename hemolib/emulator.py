@@ -18,7 +18,9 @@ evaluation of the basis.
 from __future__ import annotations
 
 import functools
+import json
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Iterator, Sequence
 
 import numpy as np
@@ -216,15 +218,24 @@ def training_mask(dataset: Dataset, training_filter: str | None = "default") -> 
     :data:`PULSE_PRESSURE_MIN` or whose MPA maximum exceeds :data:`PRESSURE_MAX`.
     ``None``: all successful samples.
     """
-    mask = dataset.ok.copy()
-    if training_filter is None or (training_filter == "default" and dataset.model == "windkessel"):
-        return mask
-    if training_filter != "default":
+    if not filter_applies(dataset.model, training_filter):
+        return dataset.ok.copy()
+    return dataset.ok & in_filter_region(dataset.pressure[:, 0])
+
+
+def filter_applies(model: str, training_filter: str | None) -> bool:
+    """Whether ``training_filter`` removes samples of ``model`` (see :func:`training_mask`)."""
+    if training_filter not in ("default", None):
         raise DatasetError(f"unknown training_filter {training_filter!r}; use 'default' or None")
-    mpa = dataset.pressure[:, 0]
+    return training_filter == "default" and model == "structured-tree"
+
+
+def in_filter_region(mpa_pressure: np.ndarray) -> np.ndarray:
+    """(n,) whether MPA midpoint pressure series (n, T) [mmHg] pass the structured-tree
+    training filter: pulse pressure >= :data:`PULSE_PRESSURE_MIN`, maximum <= :data:`PRESSURE_MAX`."""
+    mpa = np.atleast_2d(mpa_pressure)
     with np.errstate(invalid="ignore"):
-        keep = (np.ptp(mpa, axis=1) >= PULSE_PRESSURE_MIN) & (mpa.max(axis=1) <= PRESSURE_MAX)
-    return mask & keep
+        return (np.ptp(mpa, axis=1) >= PULSE_PRESSURE_MIN) & (mpa.max(axis=1) <= PRESSURE_MAX)
 
 
 class EmulatorSet(Mapping):
@@ -251,6 +262,11 @@ class EmulatorSet(Mapping):
         first = next(iter(self._emulators.values()))
         self._basis = first._basis()
         self._stacks: dict[tuple[str, ...], np.ndarray] = {}
+
+    @property
+    def basis(self) -> TensorBasis:
+        """The polynomial basis the emulators share."""
+        return self._basis
 
     def __getitem__(self, qoi: str) -> PCAPCE:
         return self._emulators[qoi]
@@ -318,6 +334,45 @@ def fit_emulators(dataset: Dataset, outputs: Sequence[str] = DEFAULT_OUTPUTS,
         series = getattr(dataset, quantity)[mask, vessel]
         emulators[qoi] = PCAPCE(space, n_components, degree)._fit_basis(psi, series, solver)
     return EmulatorSet(space, emulators, int(mask.sum()), training_filter)
+
+
+def emulator_config(train_path, outputs: Sequence[str] = DEFAULT_OUTPUTS,
+                    training_filter: str | None = "default", n_components: int = 5,
+                    degree: int = 5, n_train: int | None = None) -> dict:
+    """A JSON-serialisable description of emulators fitted to (the first ``n_train`` samples
+    of) a training set, from which :func:`emulators_from_config` fits them again."""
+    from .datasets import manifest_path
+
+    path = Path(train_path).resolve()
+    try:
+        digest = json.loads(manifest_path(path).read_text())["sha256"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise DatasetError(f"cannot read the manifest of {str(path)!r}: {exc}") from exc
+    return {"train": str(path), "train_sha256": digest, "n_train": n_train,
+            "outputs": list(outputs), "training_filter": training_filter,
+            "n_components": n_components, "degree": degree}
+
+
+def emulators_from_config(config: dict, train_path=None) -> EmulatorSet:
+    """Fit the emulators :func:`emulator_config` describes (deterministic: the same emulators).
+
+    Parameters
+    ----------
+    config : dict
+        From :func:`emulator_config`.
+    train_path : path, optional
+        The training set, if it moved since (its checksum must still match).
+    """
+    from .datasets import load_dataset
+
+    train = load_dataset(train_path or config["train"])
+    if train.manifest.get("sha256") != config["train_sha256"]:
+        raise DatasetError(f"the training set {str(train_path or config['train'])!r} is not the "
+                           "one these emulators were fitted to (its sha256 differs)")
+    if config["n_train"] is not None:
+        train = train.subset(np.arange(min(config["n_train"], len(train))))
+    return fit_emulators(train, config["outputs"], config["training_filter"],
+                         config["n_components"], config["degree"])
 
 
 def msre(emulators: EmulatorSet, dataset: Dataset, outputs: Sequence[str] | None = None

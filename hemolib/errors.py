@@ -43,3 +43,7 @@ class ConvergenceError(HemolibError):
 
 class DatasetError(HemolibError):
     """An ensemble store or data set is inconsistent, corrupted or incompatible."""
+
+
+class IdentifiabilityError(HemolibError):
+    """A likelihood, fit or profile cannot be computed (e.g. every fit of a profile failed)."""

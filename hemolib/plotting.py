@@ -160,44 +160,106 @@ def plot_pointwise_sobol(results: dict, title: str = ""):
 DESIGN_COLOURS = {"D1": "C0", "D2": "C1", "D3": "C2"}
 
 
-def plot_profiles(results, space, title: str = ""):
+def unit_label(unit: str) -> str:
+    """A parameter unit as an axis label: ``"g cm^-1 s^-2"`` -> ``"g cm$^{-1}$ s$^{-2}$"``,
+    ``"1 (x 103.5 dyn s cm^-5)"`` -> ``"x 103.5 dyn s cm$^{-5}$"``, ``"1"`` -> ``"-"``."""
+    import re
+
+    unit = re.sub(r"^1 \((.*)\)$", r"\1", unit)
+    if unit == "1":
+        return "-"
+    return re.sub(r"\^(-?[0-9]+)", r"$^{\1}$", unit)
+
+
+def parameter_label(space, index: int) -> str:
+    """``"k1 [g cm$^{-1}$ s$^{-2}$]"``: name and unit of a parameter."""
+    return f"{space.names[index]} [{unit_label(space.units[index])}]"
+
+
+def format_parameter_axis(ax, space, index: int) -> None:
+    """Label the x-axis with the parameter and its unit; a log axis for log-scaled parameters
+    with a few readable major ticks and no minor labels."""
+    from matplotlib.ticker import LogLocator, NullFormatter
+
+    if space.log_scaled[index]:
+        ax.set_xscale("log")
+        ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 3.0), numticks=6))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel(parameter_label(space, index), fontsize="small")
+
+
+def _natural(space, index: int, values):
+    import numpy as np
+
+    return np.exp(values) if space.log_scaled[index] else values
+
+
+def plot_profiles(results, space, title: str = "", truth=None):
     """Profile likelihoods (-LL minus its minimum) of each free parameter, one colour per design.
+
+    Dotted verticals mark each design's MLE, the dashed line the 95 % threshold,
+    a grey vertical the true value (synthetic data); hollow circles are points
+    where the emulators were not trained (outside the training filter), crosses
+    failed fits.
 
     Parameters
     ----------
     results : sequence of StudyResult
         Results of one data set and subset, one per design.
     space : ParameterSpace
-        For names and natural units (log-scaled parameters on a log axis).
+        For names, units and natural units (log-scaled parameters on a log axis).
+    title : str
+        Figure title.
+    truth : numpy.ndarray, optional
+        (P,) true parameters in natural units.
     """
     import numpy as np
+    from matplotlib.lines import Line2D
 
     from .identifiability import THRESHOLD
 
     indices = sorted({i for r in results for i in r.profiles})
     cols = min(len(indices), 5)
     rows = -(-len(indices) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.1 * cols, 2.6 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False)
+    ceiling = 4 * THRESHOLD
     for ax, i in zip(axes.flat, indices):
         for r in results:
             if i not in r.profiles:
                 continue
-            prof = r.profiles[i]
-            x = np.exp(prof.grid) if space.log_scaled[i] else prof.grid
-            ax.plot(x, prof.nll - prof.nll_min, color=DESIGN_COLOURS.get(r.design), label=r.design)
-            ax.axvline(np.exp(prof.mle) if space.log_scaled[i] else prof.mle,
-                       color=DESIGN_COLOURS.get(r.design), lw=0.6, ls=":")
+            prof, colour = r.profiles[i], DESIGN_COLOURS.get(r.design)
+            x = _natural(space, i, prof.grid)
+            y = prof.nll - prof.nll_min
+            ax.plot(x, y, color=colour, lw=1.2)
+            ax.axvline(_natural(space, i, prof.mle), color=colour, lw=0.7, ls=":")
+            flagged = prof.outside & np.isfinite(y)
+            ax.plot(x[flagged], np.minimum(y[flagged], ceiling), "o", mfc="none", mec=colour, ms=4)
+            failed = ~np.isfinite(prof.nll)
+            ax.plot(x[failed], np.full(failed.sum(), ceiling * 0.95), "x", color=colour, ms=4)
+        if truth is not None:
+            ax.axvline(truth[i], color="0.35", lw=1.2, zorder=0)
         ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--")
-        if space.log_scaled[i]:
-            ax.set_xscale("log")
-        ax.set_ylim(-0.2, 4 * THRESHOLD)
-        ax.set_xlabel(space.names[i])
+        ax.set_ylim(-0.2, ceiling)
+        format_parameter_axis(ax, space, i)
     for ax in axes.flat[len(indices):]:
         ax.set_visible(False)
-    axes[0, 0].set_ylabel("-LL - min")
-    axes[0, 0].legend(fontsize="x-small")
+    for row in axes:
+        row[0].set_ylabel("-LL - min")
+    designs = [r.design for r in results]
+    handles = [Line2D([], [], color=DESIGN_COLOURS.get(d), label=d) for d in designs]
+    handles += [Line2D([], [], color="k", ls=":", lw=0.7, label="MLE"),
+                Line2D([], [], color="k", ls="--", lw=0.8, label="95 % threshold")]
+    if truth is not None:
+        handles.append(Line2D([], [], color="0.35", lw=1.2, label="true value"))
+    if any(p.outside.any() for r in results for p in r.profiles.values()):
+        handles.append(Line2D([], [], marker="o", mfc="none", mec="k", ls="none",
+                              label="outside training region"))
+    if any(p.failed for r in results for p in r.profiles.values()):
+        handles.append(Line2D([], [], marker="x", color="k", ls="none", label="failed fit"))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize="small",
+               frameon=False)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     return fig
 
 
@@ -263,15 +325,13 @@ def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""
             for profiles, colour, label in ((emulator, "tab:red", "emulator"),
                                             (simulator, "c", "simulator")):
                 prof = profiles[design][i]
-                x = np.exp(prof.grid) if space.log_scaled[i] else prof.grid
-                ax.plot(x, prof.nll - prof.nll_min, color=colour, label=label,
-                        marker="." if profiles is simulator else None, ms=3)
-            ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--")
+                ax.plot(_natural(space, i, prof.grid), prof.nll - prof.nll_min, color=colour,
+                        label=label, marker="." if profiles is simulator else None, ms=3)
+            ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--", label="95 % threshold")
             ax.set_ylim(-0.2, 4 * THRESHOLD)
-            if space.log_scaled[i]:
-                ax.set_xscale("log")
-            if row == len(designs) - 1:
-                ax.set_xlabel(space.names[i])
+            format_parameter_axis(ax, space, i)
+            if row != len(designs) - 1:
+                ax.set_xlabel("")
             if col == 0:
                 ax.set_ylabel(f"{design}: -LL - min")
     axes[0, 0].legend(fontsize="x-small")

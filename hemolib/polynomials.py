@@ -13,7 +13,9 @@ is shared by every term with the same first j exponents, which needs about a
 quarter of the multiplications of term-by-term products. Values are built in
 numba for blocks of points, the points innermost so that the loops vectorise;
 contractions with coefficients are BLAS products per block. Gradients, needed
-at few points at a time, come from a numba loop over the same tree.
+at few points at a time, come from a numba loop over the same tree, and
+:class:`PointEvaluator` contracts values and gradients at single points (the
+optimisers' access pattern) from the same kernels.
 """
 
 from __future__ import annotations
@@ -46,18 +48,32 @@ def legendre(u: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
         Shape S + (degree + 1,): psi_n(u) and psi_n'(u), n = 0..degree.
     """
     u = np.asarray(u, dtype=float)
-    p = np.zeros(u.shape + (degree + 1,))
-    dp = np.zeros_like(p)
-    p[..., 0] = 1.0
-    if degree >= 1:
-        p[..., 1] = u
-        dp[..., 1] = 1.0
-    for n in range(1, degree):
-        # (n+1) P_{n+1} = (2n+1) u P_n - n P_{n-1};  P'_{n+1} = P'_{n-1} + (2n+1) P_n
-        p[..., n + 1] = ((2 * n + 1) * u * p[..., n] - n * p[..., n - 1]) / (n + 1)
-        dp[..., n + 1] = dp[..., n - 1] + (2 * n + 1) * p[..., n]
-    norm = np.sqrt(2.0 * np.arange(degree + 1) + 1.0)
-    return p * norm, dp * norm
+    p, dp = _legendre_flat(np.ascontiguousarray(u).reshape(-1), degree)
+    return p.reshape(u.shape + (degree + 1,)), dp.reshape(u.shape + (degree + 1,))
+
+
+@njit(cache=True, error_model="numpy")
+def _legendre_flat(u, degree):
+    """Orthonormal Legendre values and derivatives (n, degree+1) at points u (n,).
+
+    (n+1) P_{n+1} = (2n+1) u P_n - n P_{n-1};  P'_{n+1} = P'_{n-1} + (2n+1) P_n;
+    psi_n = sqrt(2n+1) P_n.
+    """
+    p = np.zeros((u.size, degree + 1))
+    dp = np.zeros((u.size, degree + 1))
+    for i in range(u.size):
+        p[i, 0] = 1.0
+        if degree >= 1:
+            p[i, 1] = u[i]
+            dp[i, 1] = 1.0
+        for n in range(1, degree):
+            p[i, n + 1] = ((2 * n + 1) * u[i] * p[i, n] - n * p[i, n - 1]) / (n + 1)
+            dp[i, n + 1] = dp[i, n - 1] + (2 * n + 1) * p[i, n]
+        for n in range(degree + 1):
+            norm = np.sqrt(2.0 * n + 1.0)
+            p[i, n] *= norm
+            dp[i, n] *= norm
+    return p, dp
 
 
 @functools.cache
@@ -134,6 +150,16 @@ class TensorBasis:
         parent, var, deg, leaf = self._tree
         return _evaluate_gradient(values, derivatives, parent, var, deg, leaf)
 
+    def point_evaluator(self, coef: np.ndarray) -> "PointEvaluator":
+        """A fast evaluator of ``evaluate(u) @ coef`` and its gradient at one point at a time.
+
+        Parameters
+        ----------
+        coef : numpy.ndarray
+            (K, m) coefficients, rows in the order of :attr:`indices`.
+        """
+        return PointEvaluator(self, coef)
+
     def _values(self, u: np.ndarray) -> np.ndarray:
         """One-dimensional values (P, d+1, n) at points ``u`` (n, P)."""
         u = np.atleast_2d(np.asarray(u, dtype=float))
@@ -198,24 +224,114 @@ def _sorted_values(values, parent, var, deg, first_leaf, result):
                 result[t, start + i] = node[first_leaf + t, i]
 
 
+class PointEvaluator:
+    """``basis.evaluate(u) @ coef`` and its gradient at single points.
+
+    Optimisers evaluate an expansion at one point at a time, where the batch
+    routines' per-call overhead dominates. The coefficients are stored once in
+    the order of the prefix tree, so that a call is one pass over the tree and
+    one matrix product. :attr:`arrays` holds what the compiled functions
+    :func:`expansion_values` and :func:`expansion_gradient` take, for callers
+    that are compiled themselves.
+
+    Parameters
+    ----------
+    basis : TensorBasis
+        The basis.
+    coef : numpy.ndarray
+        (K, m) coefficients, rows in the order of ``basis.indices``.
+
+    Attributes
+    ----------
+    arrays : tuple
+        (degree, parent, var, deg, first_leaf, coef_tree): the prefix tree and
+        the (m, K) coefficients in tree order.
+    """
+
+    def __init__(self, basis: TensorBasis, coef: np.ndarray) -> None:
+        coef = np.asarray(coef, dtype=float)
+        if coef.ndim != 2 or coef.shape[0] != basis.size:
+            raise ValueError(f"coefficients must have shape ({basis.size}, m), got {coef.shape}")
+        self.dim = basis.dim
+        parent, var, deg, _ = basis._tree
+        self.arrays = (basis.degree, parent, var, deg, basis._first_leaf,
+                       np.ascontiguousarray(coef[basis._term].T))
+
+    def values(self, u: np.ndarray) -> np.ndarray:
+        """(m,) expansion values at one point ``u`` (P,)."""
+        return expansion_values(np.asarray(u, dtype=float), *self.arrays)
+
+    def gradient(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(m,) expansion values and (m, P) gradient with respect to u at one point ``u`` (P,)."""
+        nodes = np.zeros((self.arrays[1].size, self.dim + 1))
+        out = expansion_gradient(np.asarray(u, dtype=float), *self.arrays, nodes)
+        return out[:, 0], out[:, 1:]
+
+
+@njit(cache=True, error_model="numpy")
+def expansion_values(u, degree, parent, var, deg, first_leaf, coef):
+    """(m,) values of expansions with tree-ordered coefficients ``coef`` (m, K) at one point
+    ``u`` (P,) (see :class:`PointEvaluator`)."""
+    p, _ = _legendre_flat(u, degree)
+    nodes = _node_products(p, parent, var, deg)
+    return coef @ nodes[first_leaf:]
+
+
+@njit(cache=True, error_model="numpy")
+def expansion_gradient(u, degree, parent, var, deg, first_leaf, coef, nodes):
+    """(m, P+1) values (column 0) and gradients with respect to u of expansions at one point
+    ``u`` (P,); ``nodes`` (n_nodes, P+1) is work space, zero where :func:`_node_gradient`
+    does not write."""
+    p, dp = _legendre_flat(u, degree)
+    _node_gradient(p, dp, parent, var, deg, nodes)
+    return coef @ nodes[first_leaf:]
+
+
+@njit(cache=True, error_model="numpy")
+def _node_products(values, parent, var, deg):
+    """Partial products of every tree node at one point, from its 1-D values (P, d+1)."""
+    g = np.empty(parent.size)
+    g[0] = 1.0
+    for j in range(1, parent.size):
+        p, v, e = parent[j], var[j], deg[j]
+        if p < 0 or v < 0 or e < 0:  # never: lets the compiler drop index wraparound
+            continue
+        g[j] = g[p] * values[v, e]
+    return g
+
+
+@njit(cache=True, error_model="numpy")
+def _node_gradient(values, derivatives, parent, var, deg, g):
+    """Partial products of every tree node and their gradients at one point into ``g``.
+
+    ``values`` and ``derivatives`` (P, d+1) are the 1-D values at the point.
+    Row j of ``g`` (n_nodes, P+1) holds node j's product and its derivatives
+    with respect to u_0..u_{P-1}. A prefix over the first v+1 variables
+    depends on those only: its other entries are never written, so ``g`` must
+    hold zeros there (allocate it with ``np.zeros`` and reuse it).
+    """
+    g[0, 0] = 1.0
+    for j in range(1, parent.size):
+        p, v, e = parent[j], var[j], deg[j]
+        if p < 0 or v < 0 or e < 0:  # never: lets the compiler drop index wraparound
+            continue
+        factor = values[v, e]
+        for w in range(v + 1):  # the product and its derivatives in u_0..u_{v-1}
+            g[j, w] = g[p, w] * factor
+        g[j, v + 1] = g[p, 0] * derivatives[v, e]
+
+
 @njit(cache=True)
 def _evaluate_gradient(values, derivatives, parent, var, deg, leaf):
+    """Basis values (n, K) and gradients (n, K, P) from 1-D values (n, P, d+1)."""
     n, dim = values.shape[0], values.shape[1]
     out = np.empty((n, leaf.size))
     grad = np.empty((n, leaf.size, dim))
-    node = np.empty(parent.size)
-    dnode = np.zeros((parent.size, dim))
+    nodes = np.zeros((parent.size, dim + 1))
     for i in range(n):
-        node[0] = 1.0
-        for j in range(1, parent.size):
-            p, v = parent[j], var[j]
-            factor = values[i, v, deg[j]]
-            node[j] = node[p] * factor
-            for w in range(v):
-                dnode[j, w] = dnode[p, w] * factor
-            dnode[j, v] = node[p] * derivatives[i, v, deg[j]]
+        _node_gradient(values[i], derivatives[i], parent, var, deg, nodes)
         for t in range(leaf.size):
-            out[i, t] = node[leaf[t]]
+            out[i, t] = nodes[leaf[t], 0]
             for w in range(dim):
-                grad[i, t, w] = dnode[leaf[t], w]
+                grad[i, t, w] = nodes[leaf[t], w + 1]
     return out, grad

@@ -9,13 +9,15 @@ simulator's profile along the emulator's path, its interval and class.
 from __future__ import annotations
 
 import hashlib
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .emulator import DEFAULT_OUTPUTS
-from .identifiability import (DESIGNS, Profile, StudyResult, block_weights, confidence_interval)
+from .identifiability import (Profile, StudyResult, block_weights, design_outputs,
+                              interval_from_path)
 
 
 def profile_points(results: Sequence[StudyResult], stride: int = 1) -> np.ndarray:
@@ -62,7 +64,7 @@ def reevaluate(results: Sequence[StudyResult], space, data: dict,
     lookup = {row.tobytes(): i for i, row in enumerate(points)}
     out = {}
     for result in results:
-        outputs = DESIGNS.get(result.design) or tuple(result.design.split("+"))
+        outputs = design_outputs(result.design)
         y = np.concatenate([data[q] for q in outputs])
         weights = block_weights(y, [len(data[q]) for q in outputs])
         model_y = np.concatenate([simulated[q] for q in outputs], axis=1)
@@ -73,8 +75,9 @@ def reevaluate(results: Sequence[StudyResult], space, data: dict,
             rows = [lookup.get(theta.tobytes()) for theta in prof.theta]
             keep = np.array([r is not None for r in rows])
             nll = np.array([nll_all[r] for r in rows if r is not None])
-            profiles[index] = Profile(index, prof.grid[keep], nll, prof.theta[keep],
-                                      prof.status[keep], prof.mle, nll_fit)
+            sim = Profile(index, prof.grid[keep], nll, prof.theta[keep], prof.status[keep],
+                          prof.mle, nll_fit, result.fit.theta, prof.range)
+            profiles[index] = replace(sim, interval=interval_from_path(sim))
         out[result.design] = profiles
     return out
 
@@ -114,7 +117,7 @@ def compare(emulator: dict, simulator: dict, space) -> dict:
         out[design] = {}
         for index, sim in profiles.items():
             emu = emulator[design][index]
-            e_int, s_int = confidence_interval(emu), confidence_interval(sim)
+            e_int, s_int = emu.interval, sim.interval
             log = space.log_scaled[index]
 
             def natural(v):

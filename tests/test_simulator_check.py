@@ -7,7 +7,7 @@ import pytest
 
 from hemolib import parameter_space
 from hemolib.emulator import PCAPCE, EmulatorSet
-from hemolib.identifiability import run_study
+from hemolib.identifiability import ProfileOptions, run_study
 from hemolib.simulator_check import compare, profile_points, reevaluate
 
 
@@ -26,7 +26,8 @@ def study():
     truth = space.sample(1, seed=9)
     data = {q: v[0] for q, v in ems.predict(truth).items()}
     results = run_study(ems, data, designs=("D1", "D3"), subsets={"d": ("k1", "k2", "rmin", "beta")},
-                        true_theta=space.to_theta(truth[0]), n_points=15, n_starts=2, progress=False)
+                        true_theta=space.to_theta(truth[0]), options=ProfileOptions(n_points=11),
+                        n_starts=2, progress=False)
     return space, ems, data, results
 
 

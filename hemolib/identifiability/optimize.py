@@ -1,0 +1,243 @@
+"""Maximum-likelihood fits: multistart trust-region least squares and a lean bounded
+Levenberg-Marquardt for the many warm-started fits of a profile."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from numba import njit
+from scipy.optimize import least_squares
+from scipy.stats import qmc
+
+from ..errors import HemolibError
+from ..polynomials import expansion_gradient, expansion_values
+from .likelihood import Problem
+
+
+@dataclass(frozen=True)
+class Fit:
+    """A maximum-likelihood fit.
+
+    Attributes
+    ----------
+    theta : numpy.ndarray
+        (P,) theta' at the optimum (fixed entries as given).
+    nll : float
+        -LL at the optimum.
+    success : bool
+        The optimiser's success flag of the best start.
+    status : int
+        scipy's status code of the best start.
+    starts : numpy.ndarray
+        (n_starts, P + 1): theta' and -LL reached from every start.
+    rank : int
+        Numerical rank of the weighted Jacobian of the free parameters at the optimum.
+    """
+
+    theta: np.ndarray
+    nll: float
+    success: bool
+    status: int
+    starts: np.ndarray
+    rank: int
+
+
+def _least_squares(problem: Problem, x0: np.ndarray, max_nfev: int, tol: float = 1e-10):
+    lo, hi = problem.bounds
+    x0 = np.clip(x0, lo, hi)
+    return least_squares(problem.residuals, x0, jac=problem.jacobian, bounds=(lo, hi),
+                         method="trf", x_scale="jac", max_nfev=max_nfev, xtol=tol, ftol=tol,
+                         gtol=tol)
+
+
+def least_squares_fit(problem: Problem, x0: np.ndarray, max_nfev: int = 200
+                      ) -> tuple[np.ndarray, float]:
+    """One bounded trust-region fit (scipy ``least_squares``, analytic Jacobian) from ``x0``:
+    the free parameters at the optimum and -LL there."""
+    result = _least_squares(problem, x0, max_nfev)
+    return result.x, float(result.cost)
+
+
+LM_CONVERGED = 1
+LM_MAX_ITERATIONS = 0
+
+
+@njit(cache=True, error_model="numpy")
+def _damped_step(normal, grad, damping, keep):
+    """Levenberg-Marquardt step -(N + diag(damping))^-1 g over the ``keep`` variables
+    (zero for the others), by Gaussian elimination with partial pivoting."""
+    n = grad.size
+    index = np.flatnonzero(keep)
+    k = index.size
+    a = np.empty((k, k))
+    b = np.empty(k)
+    for i in range(k):
+        for j in range(k):
+            a[i, j] = normal[index[i], index[j]]
+        a[i, i] += damping[index[i]]
+        b[i] = -grad[index[i]]
+    for col in range(k):
+        piv = col
+        for r in range(col + 1, k):
+            if abs(a[r, col]) > abs(a[piv, col]):
+                piv = r
+        if piv != col:
+            for c in range(k):
+                a[col, c], a[piv, c] = a[piv, c], a[col, c]
+            b[col], b[piv] = b[piv], b[col]
+        for r in range(col + 1, k):
+            fac = a[r, col] / a[col, col]
+            for c in range(col, k):
+                a[r, c] -= fac * a[col, c]
+            b[r] -= fac * b[col]
+    step = np.zeros(n)
+    for r in range(k - 1, -1, -1):
+        acc = b[r]
+        for c in range(r + 1, k):
+            acc -= a[r, c] * b[c]
+        b[r] = acc / a[r, r]
+        step[index[r]] = b[r]
+    return step
+
+
+@njit(cache=True, error_model="numpy")
+def _residuals(theta, data, weights, lower, scale, mean, components, degree, parent, var, deg,
+               first_leaf, coef):
+    u = (theta - lower) * scale - 1.0
+    return (data - mean - components @ expansion_values(u, degree, parent, var, deg, first_leaf,
+                                                        coef)) * weights
+
+
+@njit(cache=True, error_model="numpy")
+def _residuals_jacobian(theta, free, data, weights, lower, scale, mean, components, degree,
+                        parent, var, deg, first_leaf, coef, nodes):
+    u = (theta - lower) * scale - 1.0
+    out = expansion_gradient(u, degree, parent, var, deg, first_leaf, coef, nodes)
+    r = (data - mean - components @ np.ascontiguousarray(out[:, 0])) * weights
+    dscores = np.empty((out.shape[0], free.size))
+    for j in range(free.size):
+        dscores[:, j] = out[:, free[j] + 1] * scale[free[j]]
+    jac = components @ dscores
+    for i in range(jac.shape[0]):
+        jac[i] *= -weights[i]
+    return r, jac
+
+
+@njit(cache=True, error_model="numpy")
+def _lm_emulated(x, free, theta, lo, hi, max_iterations, tol, data, weights, lower, scale, mean,
+                 components, degree, parent, var, deg, first_leaf, coef):
+    """:func:`refine` for an emulated design, compiled (see :meth:`EmulatedDesign.kernel_arrays`)."""
+    nodes = np.zeros((parent.size, lower.size + 1))
+    theta = theta.copy()
+    x = np.minimum(np.maximum(x, lo), hi)
+    theta[free] = x
+    r = _residuals(theta, data, weights, lower, scale, mean, components, degree, parent, var, deg,
+                   first_leaf, coef)
+    cost = 0.5 * (r @ r)
+    damping = 1e-6
+    for _ in range(max_iterations):
+        theta[free] = x
+        r, jac = _residuals_jacobian(theta, free, data, weights, lower, scale, mean, components,
+                                     degree, parent, var, deg, first_leaf, coef, nodes)
+        grad = jac.T @ r
+        normal = jac.T @ jac
+        # variables at a bound whose gradient pushes outward stay there
+        keep = ~(((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)))
+        diagonal = np.maximum(np.diag(normal).copy(), 1e-30)
+        while True:
+            trial = np.minimum(np.maximum(x + _damped_step(normal, grad, damping * diagonal, keep),
+                                          lo), hi)
+            if abs(grad @ (trial - x)) <= tol * (1.0 + cost):
+                return x, cost, LM_CONVERGED  # the model predicts no further decrease
+            theta[free] = trial
+            r_trial = _residuals(theta, data, weights, lower, scale, mean, components, degree,
+                                 parent, var, deg, first_leaf, coef)
+            cost_trial = 0.5 * (r_trial @ r_trial)
+            if cost_trial <= cost:
+                break
+            damping *= 10.0
+            if damping > 1e12:
+                return x, cost, LM_CONVERGED
+        moved = np.max(np.abs(trial - x) / (1.0 + np.abs(x))) if x.size else 0.0
+        decrease = cost - cost_trial
+        x, cost = trial, cost_trial
+        damping = max(damping / 10.0, 1e-12)
+        if decrease <= tol * (1.0 + cost) or moved <= 1e-12:
+            return x, cost, LM_CONVERGED
+    return x, cost, LM_MAX_ITERATIONS
+
+
+def refine(problem: Problem, x0: np.ndarray, max_iterations: int = 100, tol: float = 1e-9
+           ) -> tuple[np.ndarray, float, int]:
+    """A bounded local fit from a start, as lean as possible (the profiles' many fits).
+
+    For emulated designs (models with ``kernel_arrays()``), a compiled bounded
+    Levenberg-Marquardt: steps projected onto the bounds, accepted when they
+    lower the cost, stopping when the linearised model predicts a decrease of
+    -LL below ``tol`` x (1 + -LL). Where it reaches ``max_iterations`` (an
+    ill-conditioned start, typically far from the data), scipy's trust-region
+    reflective ``least_squares`` runs from the same start and the better result
+    is kept. For other models, that trust-region method alone (tolerances 1e-12).
+
+    Returns
+    -------
+    x : numpy.ndarray
+        The free parameters at the optimum.
+    nll : float
+        -LL there.
+    status : int
+        :data:`LM_CONVERGED` or :data:`LM_MAX_ITERATIONS`.
+    """
+    lo, hi = problem.bounds
+    x0 = np.asarray(x0, dtype=float)
+    if hasattr(problem.model, "kernel_arrays"):
+        x, cost, status = _lm_emulated(x0, problem.free, problem.theta_fixed, lo, hi,
+                                       max_iterations, tol, problem.data, problem.weights,
+                                       *problem.model.kernel_arrays())
+        if status == LM_CONVERGED:
+            return x, float(cost), LM_CONVERGED
+        # a hard start (ill-conditioned, large residuals): the trust-region method from it
+        result = _least_squares(problem, x0, max_nfev=2 * max_iterations)
+        if not result.cost < cost:
+            return x, float(cost), LM_MAX_ITERATIONS
+    else:
+        result = _least_squares(problem, x0, max_nfev=3 * max_iterations, tol=1e-12)
+    return result.x, float(result.cost), LM_CONVERGED if result.status > 0 else LM_MAX_ITERATIONS
+
+
+def jacobian_rank(problem: Problem, x: np.ndarray, rtol: float = 1e-8) -> int:
+    """Numerical rank of the weighted Jacobian (singular values above rtol x the largest)."""
+    s = np.linalg.svd(problem.jacobian(x), compute_uv=False)
+    return int(np.sum(s > rtol * s[0])) if s.size and s[0] > 0 else 0
+
+
+def fit_mle(problem: Problem, n_starts: int = 10, seed: int = 0, extra_starts: Sequence = (),
+            max_nfev: int = 200) -> Fit:
+    """Multistart maximum-likelihood fit of the free parameters.
+
+    Parameters
+    ----------
+    problem : Problem
+        The least-squares problem.
+    n_starts : int
+        Latin-hypercube starting points within the bounds of the free parameters.
+    seed : int
+        Seed of the starting design.
+    extra_starts : sequence of arrays
+        Further starting points as full theta' (e.g. the true parameters).
+    max_nfev : int
+        Function evaluations per start.
+    """
+    lo, hi = problem.bounds
+    design = qmc.LatinHypercube(d=len(lo), seed=np.random.default_rng(seed)).random(n_starts)
+    starts = list(lo + (hi - lo) * design)
+    starts += [np.asarray(s, dtype=float)[problem.free] for s in extra_starts]
+    if not starts:
+        raise HemolibError("fit_mle needs n_starts > 0 or extra_starts")
+    results = [_least_squares(problem, x0, max_nfev) for x0 in starts]
+    table = np.array([np.concatenate([problem.full(r.x), [r.cost]]) for r in results])
+    best = results[int(np.argmin([r.cost for r in results]))]
+    return Fit(problem.full(best.x), float(best.cost), bool(best.success), int(best.status), table,
+               jacobian_rank(problem, best.x))

@@ -1,0 +1,423 @@
+"""The fitting machinery of robust profiles: paths of conditional fits and their repair.
+
+A path holds the points of one profile (profiled value, theta', -LL, status),
+kept sorted. The likelihoods of these models are multimodal in the
+re-optimised parameters, and a fit warm-started from its neighbour follows one
+basin even where another is lower. The repair therefore combines
+
+* a *library* of every distinct solution met for the problem (the multistart
+  fit, a multistart of the whole problem, every profile point and every
+  re-fit): at each point the candidates with the lowest -LL once the profiled
+  parameter is moved to the point's value (one batch evaluation) are re-fitted;
+* fresh Latin-hypercube starts at every point, every round, and in the first
+  round at every other point one start of scipy's trust-region reflective
+  method, whose interior path reaches basins next to the bounds that the
+  projected steps of the compiled fit tend to miss;
+* sweeps that propagate any improvement to the neighbours in both directions;
+* grid refinement where the profile changes fast near the threshold or jumps,
+  and perturbed restarts at the ends of a remaining jump;
+
+in rounds, until a whole round improves no point by more than ``tol``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from scipy.optimize import brentq
+from scipy.stats import qmc
+
+from .likelihood import Problem
+from .optimize import LM_CONVERGED, Fit, least_squares_fit, refine
+from .quality import find_jumps
+
+FAILED = -99
+"""Status of a profile point whose fit failed."""
+
+
+def batch_nll(problem: Problem, thetas: np.ndarray) -> np.ndarray:
+    """-LL at several full theta' rows (one batch evaluation where the model offers
+    ``values_many``)."""
+    if hasattr(problem.model, "values_many"):
+        values = problem.model.values_many(thetas)
+    else:
+        values = np.array([problem.model.evaluate(t)[0] for t in thetas])
+    return 0.5 * np.sum(((problem.data - values) * problem.weights) ** 2, axis=1)
+
+
+class Library:
+    """Distinct solutions met for one problem (full theta' rows): candidate starts.
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem whose solutions are collected.
+    """
+
+    MAX_SCREENED = 60
+    """Candidates ranked per point: those nearest in the profiled parameter."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.problem = problem
+        model = problem.model
+        self._scale = 1.0 / (model.upper - model.lower)
+        self._fixed = np.setdiff1d(np.arange(model.dim), problem.free)
+        self._rows: list[np.ndarray] = []
+        self._keys: set = set()
+        self._stacked = np.empty((0, model.dim))
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    @property
+    def theta(self) -> np.ndarray:
+        """(n, P) the solutions."""
+        if len(self._stacked) != len(self._rows):
+            self._stacked = np.array(self._rows)
+        return self._stacked
+
+    def add(self, thetas: np.ndarray) -> None:
+        """Add finite rows not already held (to 1e-5 of each parameter's range), their fixed
+        parameters set to the problem's values."""
+        for row in np.atleast_2d(thetas):
+            if not np.all(np.isfinite(row)):
+                continue
+            row = np.array(row, dtype=float)
+            row[self._fixed] = self.problem.theta_fixed[self._fixed]
+            key = tuple(np.round(row * self._scale, 5))
+            if key not in self._keys:
+                self._keys.add(key)
+                self._rows.append(row)
+
+    def candidates(self, index: int, value: float, n: int,
+                   current: np.ndarray | None = None) -> list[np.ndarray]:
+        """The ``n`` solutions with the lowest -LL once theta_index = value (other than
+        ``current``), with theta_index set to value."""
+        if n <= 0 or not self._rows:
+            return []
+        theta = self.theta
+        near = np.argsort(np.abs(theta[:, index] - value), kind="stable")[:self.MAX_SCREENED]
+        rows = theta[near].copy()
+        rows[:, index] = value
+        if current is not None:
+            rows = rows[~np.all(np.abs(rows - current) * self._scale < 1e-6, axis=1)]
+        if not len(rows):
+            return []
+        return list(rows[np.argsort(batch_nll(self.problem, rows), kind="stable")[:n]])
+
+
+class Path:
+    """The points of one profile, sorted by the profiled value, and their conditional fits.
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem; ``index`` is one of its free parameters.
+    index : int
+        The profiled parameter.
+    tol : float
+        A re-fit replaces a point when it is lower by more than this.
+    library : Library
+        Where every solution found goes.
+    """
+
+    def __init__(self, problem: Problem, index: int, tol: float, library: Library) -> None:
+        self.problem = problem
+        self.index = index
+        self.others = problem.free[problem.free != index]
+        self.tol = tol
+        self.library = library
+        self.grid = np.empty(0)
+        self.theta = np.empty((0, problem.model.dim))
+        self.nll = np.empty(0)
+        self.status = np.empty(0, np.int64)
+        self.repaired = np.empty(0, bool)  # improved by a re-fit
+        self.fresh = np.empty(0, bool)     # changed since the last sweep
+        self.touched = np.empty(0, bool)   # changed in the current repair round
+        self.quiet = np.empty(0, np.int64)  # rounds since the point or a neighbour changed
+
+    @property
+    def size(self) -> int:
+        return self.grid.size
+
+    def fit(self, value: float, start: np.ndarray, reflective: bool = False):
+        """Conditional fit at ``value`` from the re-optimised parameters of ``start`` (P,):
+        (theta, nll, status) or None. ``reflective``: scipy's trust-region reflective method
+        instead of :func:`~hemolib.identifiability.refine`."""
+        theta = self.problem.theta_fixed.copy()
+        theta[self.others] = start[self.others]
+        theta[self.index] = value
+        sub = self.problem.with_free(self.others, theta)
+        try:
+            if self.others.size and reflective:
+                x, nll = least_squares_fit(sub, theta[self.others])
+                theta, status = sub.full(x), LM_CONVERGED
+            elif self.others.size:
+                x, nll, status = refine(sub, theta[self.others])
+                theta = sub.full(x)
+            else:
+                nll, status = sub.nll(np.empty(0)), LM_CONVERGED
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            return None
+        return (theta, float(nll), int(status)) if np.isfinite(nll) else None
+
+    def best_fit(self, value: float, starts: Sequence[np.ndarray], reflective: bool = False):
+        """The best of :meth:`fit` from several starts (None if all fail); every solution
+        joins the library."""
+        results = [r for r in (self.fit(value, s, reflective) for s in starts) if r is not None]
+        if not results:
+            return None
+        self.library.add(np.array([r[0] for r in results]))
+        return min(results, key=lambda r: r[1])
+
+    def insert(self, value: float, result) -> int:
+        """Add a point (a failed one when ``result`` is None); return its position. At a value
+        already held, the better of the two is kept."""
+        k = int(np.searchsorted(self.grid, value))
+        if k < self.size and self.grid[k] == value:
+            self.offer(k, result, repair=False)
+            return k
+        theta, nll, status = result if result is not None else (
+            np.full(self.theta.shape[1], np.nan), np.nan, FAILED)
+        self.grid = np.insert(self.grid, k, value)
+        self.theta = np.insert(self.theta, k, theta, axis=0)
+        self.nll = np.insert(self.nll, k, nll)
+        self.status = np.insert(self.status, k, status)
+        self.repaired = np.insert(self.repaired, k, False)
+        self.fresh = np.insert(self.fresh, k, True)
+        self.touched = np.insert(self.touched, k, True)
+        self.quiet = np.insert(self.quiet, k, 0)
+        return k
+
+    def offer(self, k: int, result, repair: bool = True) -> bool:
+        """Replace point k by ``result`` if lower by more than tol (or k failed)."""
+        if result is None:
+            return False
+        theta, nll, status = result
+        if np.isfinite(self.nll[k]) and not nll < self.nll[k] - self.tol:
+            return False
+        self.repaired[k] |= repair and np.isfinite(self.nll[k])
+        self.theta[k], self.nll[k], self.status[k] = theta, nll, status
+        self.fresh[k] = self.touched[k] = True
+        return True
+
+    def neighbours(self, k: int) -> list[np.ndarray]:
+        """Solutions of the finite points next to k."""
+        return [self.theta[j] for j in (k - 1, k + 1) if 0 <= j < self.size and np.isfinite(self.nll[j])]
+
+    def lhs_starts(self, n: int, rng: np.random.Generator) -> list[np.ndarray]:
+        """``n`` Latin-hypercube starts over the bounds of the re-optimised parameters."""
+        if n <= 0 or self.others.size == 0:
+            return []
+        model = self.problem.model
+        lo, hi = model.lower[self.others], model.upper[self.others]
+        starts = []
+        for row in lo + (hi - lo) * qmc.LatinHypercube(d=self.others.size, seed=rng).random(n):
+            theta = self.problem.theta_fixed.copy()
+            theta[self.others] = row
+            starts.append(theta)
+        return starts
+
+    def perturbed(self, theta: np.ndarray, rng: np.random.Generator, scale: float) -> np.ndarray:
+        """``theta`` with Gaussian noise of ``scale`` x each re-optimised parameter's range."""
+        lo, hi = self.problem.model.lower, self.problem.model.upper
+        out = theta.copy()
+        out[self.others] += scale * (hi - lo)[self.others] * rng.standard_normal(self.others.size)
+        return np.clip(out, lo, hi)
+
+
+def walk(path: Path, grid: np.ndarray, fit: Fit) -> None:
+    """Fit every grid value, outward from the MLE, each fit started from a linear
+    extrapolation of the two previous solutions (inside the bounds)."""
+    centre = int(np.argmin(np.abs(grid - fit.theta[path.index])))
+    model = path.problem.model
+    solved = {}
+    for direction in (1, -1):
+        previous = [fit.theta]
+        stop = grid.size if direction > 0 else -1
+        for g in range(centre if direction > 0 else centre - 1, stop, direction):
+            start = previous[-1]
+            if len(previous) == 2:
+                a, b = previous
+                step = b[path.index] - a[path.index]
+                if step != 0:
+                    start = np.clip(b + (b - a) * (grid[g] - b[path.index]) / step,
+                                    model.lower, model.upper)
+            result = path.fit(grid[g], start)
+            if result is None and start is not previous[-1]:
+                result = path.fit(grid[g], previous[-1])
+            solved[g] = result
+            if result is not None:
+                previous = (previous + [result[0]])[-2:]
+    for g in range(grid.size):
+        path.insert(grid[g], solved[g])
+    path.library.add(path.theta)
+
+
+def sweep(path: Path, max_passes: int = 50) -> bool:
+    """Propagate changed solutions: re-fit the neighbours of every point that changed since
+    the last sweep from its solution, in both directions, until no point improves by more
+    than tol. Whether any point changed."""
+    changed_any = False
+    from_left = path.fresh & np.isfinite(path.nll)  # k's right neighbour has not tried k's solution
+    from_right = from_left.copy()                   # k's left neighbour has not tried k's solution
+    path.fresh[:] = False
+    for _ in range(max_passes):
+        changed = False
+        for order, step, pending in ((range(1, path.size), -1, from_left),
+                                     (range(path.size - 2, -1, -1), 1, from_right)):
+            for k in order:
+                j = k + step
+                if not pending[j]:
+                    continue
+                pending[j] = False
+                if path.offer(k, path.fit(path.grid[k], path.theta[j])):
+                    from_left[k] = from_right[k] = True
+                    changed = changed_any = True
+        if not changed:
+            break
+    path.fresh[:] = False
+    return changed_any
+
+
+def refinement_points(path: Path, delta: float, min_width: float) -> list[float]:
+    """Midpoints to add: steps near or below the level (min + delta) whose -LL changes by more
+    than delta/2, jump steps, and steps between a failed and a finite point."""
+    finite = np.isfinite(path.nll)
+    level = np.min(path.nll[finite], initial=np.inf) + delta
+    jumps = set(find_jumps(path.grid, path.nll).tolist())
+    new = []
+    for k in range(path.size - 1):
+        if path.grid[k + 1] - path.grid[k] < 2 * min_width:
+            continue
+        a, b = path.nll[k], path.nll[k + 1]
+        near = finite[k] and finite[k + 1] and min(a, b) <= level + 2 * delta
+        if k in jumps or (near and abs(b - a) > 0.5 * delta) or finite[k] != finite[k + 1]:
+            new.append(0.5 * (path.grid[k] + path.grid[k + 1]))
+    return new
+
+
+def resolve_jumps(path: Path, n_screen: int, rounds: int = 4) -> bool:
+    """Refine the grid at jumps (a kink between coarse points is resolved, a stuck point
+    is re-fitted from its new neighbours) and sweep, until none remains. Whether the path
+    changed."""
+    min_width = 1e-4 * (path.grid[-1] - path.grid[0])
+    changed = False
+    for _ in range(rounds):
+        jumps = [j for j in find_jumps(path.grid, path.nll)
+                 if path.grid[j + 1] - path.grid[j] >= 2 * min_width]
+        if not jumps:
+            break
+        for value in [0.5 * (path.grid[j] + path.grid[j + 1]) for j in jumps]:
+            k = path.insert(value, None)
+            starts = path.neighbours(k) + path.library.candidates(path.index, value, n_screen)
+            path.offer(k, path.best_fit(value, starts), repair=False)
+        sweep(path)
+        changed = True
+    return changed
+
+
+def repair_round(path: Path, options, rng: np.random.Generator, first: bool = False,
+                 extra=()) -> bool:
+    """One repair round (see the module docstring); the ``first`` adds reflective probes.
+    Whether anything changed."""
+    changed = False
+    # later rounds confirm and propagate: one screened candidate fewer, and none where two
+    # rounds changed nothing at the point or its neighbours
+    n_screen = options.n_screen if first else max(options.n_screen - 1, 1)
+    path.touched[:] = False
+    for k in range(path.size):
+        if path.quiet[k] >= 2:
+            continue
+        current = path.theta[k] if np.isfinite(path.nll[k]) else None
+        starts = path.library.candidates(path.index, path.grid[k], n_screen, current)
+        changed |= path.offer(k, path.best_fit(path.grid[k], starts + list(extra)))
+        if options.probe_every and k % options.probe_every == 0:
+            probes = path.lhs_starts(options.n_probes, rng)
+            changed |= path.offer(k, path.best_fit(path.grid[k], probes))
+        if first and options.reflective_every and k % options.reflective_every == 0:
+            probe = path.lhs_starts(1, rng)
+            changed |= path.offer(k, path.best_fit(path.grid[k], probe, reflective=True))
+    changed |= sweep(path)
+    new = refinement_points(path, options.delta, 1e-4 * (path.grid[-1] - path.grid[0]))
+    for value in new:
+        k = path.insert(value, None)
+        starts = path.neighbours(k) + path.library.candidates(path.index, value, options.n_screen)
+        path.offer(k, path.best_fit(value, starts), repair=False)
+    for j in find_jumps(path.grid, path.nll):
+        for k in (j, j + 1):  # whichever side is stuck
+            near = path.neighbours(k) + [path.theta[k]]
+            starts = [path.perturbed(s, rng, scale) for s in near for scale in (0.05, 0.2)]
+            changed |= path.offer(k, path.best_fit(path.grid[k],
+                                                   starts + path.lhs_starts(options.restarts, rng)))
+    if new:
+        sweep(path)
+    path.library.add(path.theta)
+    near = path.touched | np.append(path.touched[1:], False) | np.insert(path.touched[:-1], 0, False)
+    path.quiet = np.where(near, 0, path.quiet + 1)
+    return changed or bool(new)
+
+
+def multistart(problem: Problem, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Local optima (full theta' rows) of ``problem`` from ``n`` Latin-hypercube starts."""
+    if n <= 0 or not problem.free.size:
+        return np.empty((0, problem.model.dim))
+    lo, hi = problem.bounds
+    out = []
+    for x0 in lo + (hi - lo) * qmc.LatinHypercube(d=lo.size, seed=rng).random(n):
+        try:
+            x, nll, _ = refine(problem, x0)
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            continue
+        if np.isfinite(nll):
+            out.append(problem.full(x))
+    return np.array(out).reshape(-1, problem.model.dim)
+
+
+def robust_paths(problem: Problem, fit: Fit, grids: dict, options, library: Library
+                 ) -> dict[int, Path]:
+    """Repaired paths of several parameters of one problem, sharing ``library``.
+
+    Parameters
+    ----------
+    grids : dict
+        {parameter index: initial grid (theta')}.
+    options : ProfileOptions
+        Repair settings.
+    """
+    rng = np.random.default_rng([options.seed, *grids])
+    library.add(fit.theta)
+    library.add(fit.starts[:, :-1])
+    library.add(multistart(problem, options.n_seeds, rng))
+    paths = {}
+    for i, grid in grids.items():
+        paths[i] = Path(problem, i, options.tol, library)
+        walk(paths[i], grid, fit)
+    for round_ in range(options.max_rounds):
+        extra = (fit.theta,) if round_ == 0 else ()
+        changed = [repair_round(path, options, rng, round_ == 0, extra) for path in paths.values()]
+        if not any(changed):
+            break
+    return paths
+
+
+def crossing(path: Path, inside: int, outside: int, level: float, n_screen: int) -> float:
+    """The value between points ``inside`` (below ``level``) and ``outside`` (above) where the
+    profile equals ``level``, by Brent's method on fresh fits started from both points and
+    from the best library candidates; every fit becomes a point of the path."""
+    known = {path.grid[inside]: path.nll[inside] - level,
+             path.grid[outside]: path.nll[outside] - level}
+    starts = [path.theta[inside], path.theta[outside]]
+
+    def excess(value: float) -> float:
+        if value not in known:
+            result = path.best_fit(value, starts + path.library.candidates(path.index, value,
+                                                                           n_screen))
+            path.insert(value, result)
+            known[value] = (1e30 if result is None else result[1]) - level  # failed: above
+        return known[value]
+
+    a, b = sorted((path.grid[inside], path.grid[outside]))
+    return float(brentq(excess, a, b, xtol=1e-9 * (b - a) + 1e-14, rtol=4 * np.finfo(float).eps,
+                        maxiter=100))

@@ -1,0 +1,145 @@
+"""Tables and conclusions from study summaries (the rows of
+:func:`~hemolib.identifiability.summary_rows`), for notebooks and reports."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Sequence
+
+SHORT = {"identifiable": "I", "practically non-identifiable": "P", "non-identifiable": "N"}
+"""One-letter class codes of the tables."""
+
+
+def _key(row: dict) -> tuple:
+    return row["dataset"], row["subset"], row["design"], row["param"]
+
+
+def class_table(rows: Sequence[dict], names: Sequence[str]) -> str:
+    """One line per data set, subset and design: the class of every parameter (I, P, N; ``-``
+    fixed) and the Jacobian rank."""
+    groups: dict = defaultdict(dict)
+    ranks = {}
+    for row in rows:
+        group = (row["dataset"], row["subset"], row["design"])
+        groups[group][row["param"]] = SHORT[row["class"]]
+        ranks[group] = f"{row['rank']}/{row['max_rank']}"
+    lines = ["row subset design  " + " ".join(f"{n:>6s}" for n in names) + "   rank"]
+    for (dataset, subset, design), classes in groups.items():
+        lines.append(f"{dataset:3d}  ({subset})   {design}    "
+                     + " ".join(f"{classes.get(n, '-'):>6s}" for n in names)
+                     + f"   {ranks[dataset, subset, design]}")
+    lines.append("I identifiable, P practically non-identifiable, N non-identifiable, - fixed")
+    return "\n".join(lines)
+
+
+def quality_table(rows: Sequence[dict], check_tolerance: float = 0.01) -> str:
+    """Per data set, subset and design: profiles, points, points improved by the repair,
+    failed fits, remaining jumps, points outside the training region, the largest
+    improvement the independent check found (and how many profiles exceed
+    ``check_tolerance``), and whether the MLE was replaced."""
+    groups: dict = defaultdict(list)
+    for row in rows:
+        groups[row["dataset"], row["subset"], row["design"]].append(row["quality"])
+    lines = ["row subset design profiles points repaired failed jumps outside  check (>tol)  MLE"]
+    for (dataset, subset, design), quality in groups.items():
+        checks = [q["check"] for q in quality if q["check"] is not None]
+        check = f"{max(checks):8.2g} ({sum(c > check_tolerance for c in checks)})" if checks else "       -    "
+        lines.append(
+            f"{dataset:3d}  ({subset})   {design}  {len(quality):8d} {sum(q['points'] for q in quality):6d} "
+            f"{sum(q['repaired'] for q in quality):8d} {sum(q['failed'] for q in quality):6d} "
+            f"{sum(q['jumps'] for q in quality):5d} {sum(q['outside_training'] for q in quality):7d} "
+            f"{check}  {'replaced' if any(q['mle_replaced'] for q in quality) else 'kept'}")
+    return "\n".join(lines)
+
+
+def class_changes(before: Sequence[dict], after: Sequence[dict]) -> list[dict]:
+    """Profiles whose class differs between two summaries of the same studies.
+
+    Returns
+    -------
+    list of dict
+        ``dataset``, ``subset``, ``design``, ``param``, ``before`` and ``after``
+        (classes) and ``ci_before``, ``ci_after`` (intervals, natural units).
+    """
+    earlier = {_key(r): r for r in before}
+    changes = []
+    for row in after:
+        old = earlier.get(_key(row))
+        if old is not None and old["class"] != row["class"]:
+            changes.append({"dataset": row["dataset"], "subset": row["subset"],
+                            "design": row["design"], "param": row["param"],
+                            "before": old["class"], "after": row["class"],
+                            "ci_before": old["ci"], "ci_after": row["ci"]})
+    return changes
+
+
+def identifiable_counts(rows: Sequence[dict], subset: str = "a") -> dict[str, int]:
+    """{design: number of profiles of ``subset`` classed identifiable, over all data sets}."""
+    counts: dict = defaultdict(int)
+    for row in rows:
+        if row["subset"] == subset:
+            counts[row["design"]] += row["class"] == "identifiable"
+    return dict(counts)
+
+
+def windkessel_conclusions(rows: Sequence[dict]) -> list[dict]:
+    """The published Windkessel conclusions this analysis shares, tested on summary rows.
+
+    1. k1 and k2 are not identifiable under D3 (all parameters free) in at least
+       4 of 5 data sets;
+    2. k3 is identifiable under D3 in at least 3 of 5;
+    3. under D1 no parameter but k3 is identifiable;
+    4. the identifiable counts of subset (a), summed over the data sets, order
+       the designs D3 > D2 >= D1.
+
+    Returns
+    -------
+    list of dict
+        ``claim``, ``holds`` (bool) and ``numbers`` (what was counted).
+    """
+    full = [r for r in rows if r["subset"] == "a"]
+    datasets = sorted({r["dataset"] for r in full})
+    n = len(datasets)
+
+    def identifiable(design, param):
+        return sorted(r["dataset"] for r in full if r["design"] == design and r["param"] == param
+                      and r["class"] == "identifiable")
+
+    k1, k2, k3 = identifiable("D3", "k1"), identifiable("D3", "k2"), identifiable("D3", "k3")
+    not_k1_k2 = [d for d in datasets if d not in k1 and d not in k2]
+    d1 = sorted({(r["dataset"], r["param"]) for r in full if r["design"] == "D1"
+                 and r["class"] == "identifiable" and r["param"] != "k3"})
+    counts = identifiable_counts(rows, "a")
+    c1, c2, c3 = (counts.get(d, 0) for d in ("D1", "D2", "D3"))
+    need = -(-4 * n // 5), -(-3 * n // 5)
+    return [
+        {"claim": f"k1 and k2 not identifiable under D3 in at least {need[0]} of {n} data sets",
+         "holds": len(not_k1_k2) >= need[0],
+         "numbers": {"data sets": len(not_k1_k2), "k1 identifiable in": k1,
+                     "k2 identifiable in": k2}},
+        {"claim": f"k3 identifiable under D3 in at least {need[1]} of {n} data sets",
+         "holds": len(k3) >= need[1], "numbers": {"k3 identifiable in": k3}},
+        {"claim": "under D1 no parameter but k3 identifiable", "holds": not d1,
+         "numbers": {"other identifiable (data set, parameter)": d1}},
+        {"claim": "identifiable counts of subset (a): D3 > D2 >= D1",
+         "holds": c3 > c2 >= c1, "numbers": {"D1": c1, "D2": c2, "D3": c3}},
+    ]
+
+
+def format_conclusions(conclusions: Sequence[dict]) -> str:
+    """The conclusions as text lines, each ``holds`` or ``DOES NOT HOLD`` with its numbers."""
+    return "\n".join(f"{'holds        ' if c['holds'] else 'DOES NOT HOLD'}  {c['claim']}: {c['numbers']}"
+                     for c in conclusions)
+
+
+def format_changes(changes: Sequence[dict]) -> str:
+    """Class changes as text lines (or a line saying there are none)."""
+    if not changes:
+        return "no class differs"
+
+    def ci(values):
+        return "[" + ", ".join("-" if v is None else f"{v:.4g}" for v in values) + "]"
+
+    return "\n".join(f"row {c['dataset']:3d} ({c['subset']}) {c['design']} {c['param']:6s} "
+                     f"{c['before']:29s} {ci(c['ci_before']):24s} -> {c['after']:29s} "
+                     f"{ci(c['ci_after'])}" for c in changes)

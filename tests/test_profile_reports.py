@@ -1,0 +1,168 @@
+"""Saved studies: rebuilding emulators from a config, the independent check over files, the
+check-profiles command, the study's window, and the report tables and conclusions."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from hemolib import parameter_space
+from hemolib.cli import main
+from hemolib.datasets import Dataset
+from hemolib.emulator import emulator_config, emulators_from_config
+from hemolib.errors import DatasetError
+from hemolib.identifiability import (ProfileOptions, check_studies, load_studies, read_meta,
+                                     run_study, save_studies, study_window, summary_rows)
+from hemolib.identifiability import report
+
+
+def synthetic_dataset(n: int = 300, seed: int = 0) -> Dataset:
+    """A Windkessel-shaped data set whose series are smooth functions of a few parameters."""
+    space = parameter_space("windkessel")
+    params = space.sample(n, seed=seed)
+    u = space.to_unit(params)
+    t = np.linspace(0.0, 0.9, 32)
+    pressure = 20 + 5 * u[:, 0, None] * np.sin(3 * t) + 3 * u[:, 3, None] * t
+    flow = 40 + 10 * u[:, 5, None] * np.cos(2 * t) + 2 * u[:, 2, None]
+    area = 3 + 0.2 * u[:, 7, None] * t
+    stack = lambda s: np.repeat(s[:, None, :], 3, axis=1)  # noqa: E731 (the same in every vessel)
+    return Dataset("windkessel", params, space.names, stack(pressure), stack(flow), stack(area), t,
+                   np.ones(n, bool), np.full(n, ""), np.full(n, 5), np.zeros(n))
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("studies")
+    train_path = synthetic_dataset().save(folder / "train.npz")
+    config = emulator_config(train_path, degree=2)
+    emulators = emulators_from_config(config)
+    space = emulators.space
+    truth = space.sample(1, seed=4)[0]
+    data = {q: v[0] for q, v in emulators.predict(truth[None]).items()}
+    results = run_study(emulators, data, designs=("D1", "D3"),
+                        subsets={"a": (), "c": ("k1", "k2", "Rp1", "Rd1", "CT1")},
+                        true_theta=space.to_theta(truth), options=ProfileOptions(n_points=9),
+                        n_starts=2, progress=False)
+    path = folder / "profiles.npz"
+    save_studies(path, {3: results}, space, config)
+    return folder, path, emulators, results
+
+
+def test_config_rebuilds_the_same_emulators(saved, tmp_path):
+    folder, path, emulators, _ = saved
+    config = read_meta(path)["config"]
+    again = emulators_from_config(config)
+    for q in emulators:
+        np.testing.assert_array_equal(again[q].coefficients_, emulators[q].coefficients_)
+    other = synthetic_dataset(seed=1).save(tmp_path / "other.npz")
+    with pytest.raises(DatasetError, match="not the one these emulators were fitted to"):
+        emulators_from_config(config, other)
+
+
+def test_check_studies_finds_no_improvement_on_repaired_profiles(saved):
+    _, path, _, results = saved
+    checked = check_studies(path, every=2, progress=False)
+    assert checked["profiles"] == sum(len(r.profiles) for r in results)
+    assert checked["checked_points"] > checked["profiles"]
+    assert checked["improved"] == [] and checked["jumps"] == []
+    assert checked["largest"] < 0.01
+
+
+def test_check_profiles_command_reports_a_corrupted_point(saved, tmp_path, capsys):
+    _, path, emulators, results = saved
+    config = read_meta(path)["config"]
+    clean = tmp_path / "clean" / "03_x" / "profiles.npz"
+    clean.parent.mkdir(parents=True)
+    save_studies(clean, {3: results}, emulators.space, config)
+    assert main(["check-profiles", str(tmp_path / "clean"), "--every", "3", "--quiet",
+                 "--workers", "1"]) == 0
+    assert json.loads(clean.with_name("profiles_check.json").read_text())["improved"] == []
+    # corrupt one point: the re-optimised parameters moved off their optimum
+    result = results[0]
+    index, prof = next(iter(result.profiles.items()))
+    k = prof.grid.size // 2
+    free = result.problem.free
+    others = free[free != index]
+    theta, nll = prof.theta.copy(), prof.nll.copy()
+    theta[k, others] = 0.5 * (result.problem.model.lower + result.problem.model.upper)[others]
+    nll[k] = result.problem.nll(theta[k][free])
+    assert nll[k] > prof.nll[k] + 0.1
+    broken = dataclasses.replace(prof, theta=theta, nll=nll)
+    corrupted = tmp_path / "run" / "03_x" / "profiles.npz"
+    corrupted.parent.mkdir(parents=True)
+    save_studies(corrupted, {3: [dataclasses.replace(result, profiles={**result.profiles, index: broken})]},
+                 emulators.space, config)
+    assert main(["check-profiles", str(tmp_path / "run"), "--every", "1", "--quiet",
+                 "--workers", "1"]) == 1
+    out = capsys.readouterr().out
+    assert "NOT OK" in out and "lowered by" in out
+    with pytest.raises(SystemExit, match="no profiles"):
+        main(["check-profiles", str(tmp_path / "empty")])
+
+
+def test_study_window_restricts_every_profile(saved):
+    _, path, emulators, results = saved
+    window = study_window(results)
+    for whole, part in zip(results, window):
+        for i, prof in part.profiles.items():
+            assert prof.range == "study"
+            mle = whole.profiles[i].mle
+            lo, hi = sorted((0.5 * mle, 1.5 * mle))
+            model = whole.problem.model
+            assert prof.grid[0] == pytest.approx(max(lo, model.lower[i]))
+            assert prof.grid[-1] == pytest.approx(min(hi, model.upper[i]))
+            assert prof.interval.contains(mle)
+    loaded = load_studies(path)
+    with pytest.raises(Exception, match="needs their problems"):
+        study_window(loaded[3])
+
+
+def rows_for(classes: dict) -> list[dict]:
+    """Summary rows {(dataset, design, param): class} of subset (a)."""
+    return [{"dataset": d, "subset": "a", "design": design, "param": p, "class": c, "ci": [None, None],
+             "rank": 1, "max_rank": 5, "quality": {}} for (d, design, p), c in classes.items()]
+
+
+def test_windkessel_conclusions_count_what_they_claim():
+    I, N = "identifiable", "non-identifiable"
+    classes = {}
+    for d in range(5):
+        for p in ("k1", "k2", "k3", "Rd1"):
+            classes[d, "D1", p] = I if p == "k3" else N
+            classes[d, "D2", p] = I if p in ("k3",) or (p == "Rd1" and d < 2) else N
+            classes[d, "D3", p] = I if p in ("k3", "Rd1") else N
+    classes[0, "D3", "k1"] = I  # one data set with k1 identifiable: 4 of 5 still hold
+    found = report.windkessel_conclusions(rows_for(classes))
+    assert [c["holds"] for c in found] == [True, True, True, True]
+    assert found[0]["numbers"]["k1 identifiable in"] == [0]
+    assert found[3]["numbers"] == {"D1": 5, "D2": 7, "D3": 11}
+    classes[1, "D3", "k2"] = I
+    classes[2, "D1", "Rd1"] = I
+    found = report.windkessel_conclusions(rows_for(classes))
+    assert [c["holds"] for c in found] == [False, True, False, True]
+    assert found[2]["numbers"]["other identifiable (data set, parameter)"] == [(2, "Rd1")]
+    assert "DOES NOT HOLD" in report.format_conclusions(found)
+
+
+def test_class_changes_and_tables():
+    before = rows_for({(0, "D3", "k3"): "identifiable", (0, "D3", "k1"): "non-identifiable"})
+    after = rows_for({(0, "D3", "k3"): "practically non-identifiable",
+                      (0, "D3", "k1"): "non-identifiable"})
+    changes = report.class_changes(before, after)
+    assert [(c["param"], c["before"], c["after"]) for c in changes] == [
+        ("k3", "identifiable", "practically non-identifiable")]
+    assert "k3" in report.format_changes(changes)
+    assert report.format_changes([]) == "no class differs"
+    table = report.class_table(after, ["k1", "k2", "k3"])
+    assert "  0  (a)   D3         N      -      P   1/5" in table
+
+
+def test_summary_rows_carry_quality_and_feed_the_quality_table(saved):
+    _, _, emulators, results = saved
+    rows = summary_rows(results, emulators.space, 3)
+    table = report.quality_table(rows)
+    assert table.count("\n") == len({(r["subset"], r["design"]) for r in rows})
+    assert all(r["quality"]["points"] >= 9 for r in rows)
