@@ -38,6 +38,8 @@ data: $(STAMP)
 	$(PY) -m hemolib ensemble --model windkessel --n 100 --seed 2 --out data/windkessel/test.npz
 	$(PY) -m hemolib ensemble --model structured-tree --n 3000 --seed 3 --out data/structured-tree/train.npz
 	$(PY) -m hemolib ensemble --model structured-tree --n 100 --seed 4 --out data/structured-tree/test.npz
+	$(PY) -m hemolib ensemble --model windkessel --n 600 --seed 5 --out data/windkessel/validation.npz
+	$(PY) -m hemolib ensemble --model structured-tree --n 600 --seed 6 --out data/structured-tree/validation.npz
 
 clean:
 	rm -rf results .pytest_cache

@@ -91,7 +91,7 @@ def main() -> None:
               options=ProfileOptions(n_points=5, max_rounds=1))  # compile or load the kernels
     start = time.perf_counter()
     with threadpool_limits(1):
-        run_study(emulators, data, designs=("D1", "D2", "D3"), subsets={"a": ()}, true_theta=truth,
+        run_study(emulators, data, designs=("D1", "D2", "D3"), subsets={"a": ()}, truth=truth, start_at_truth=True,
                   progress=False)
     print(f"one data set, subset (a), designs D1-D3, robust profiles over the whole bounds: "
           f"{time.perf_counter() - start:.1f} s (one core)")

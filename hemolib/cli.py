@@ -145,7 +145,8 @@ def cmd_check_profiles(args: argparse.Namespace) -> int:
               f"profiles improved by more than {args.tolerance:g}, {len(report['jumps'])} with "
               f"jumps -> {'ok' if ok else 'NOT OK'} ({out})")
         for item in report["improved"][:20]:
-            print(f"  row {item['dataset']} {item['design']} ({item['subset']}) {item['param']} at "
+            held = "" if item["fixed_at"] in ("none", "full fit") else f" held at {item['fixed_at']}"
+            print(f"  row {item['dataset']} {item['design']} ({item['subset']}){held} {item['param']} at "
                   f"{item['value']:.6g}: -LL {item['nll']:.4g} ({item['above_level']:+.3g} from the "
                   f"level) lowered by {item['improvement']:.3g}")
     return 1 if failed else 0

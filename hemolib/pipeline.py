@@ -26,7 +26,8 @@ QUICK: dict[str, dict] = {
     "04_structured_tree_profiles": {"n_train": 600, "degree": 3, "n_datasets": 1, "n_points": 11,
                                     "n_probes": 1, "max_rounds": 2, "check_every": 5,
                                     "n_starts": 2},
-    "05_simulator_check": {"stride": 5, "n_train": 600, "degree": 3, "n_points": 11, "n_starts": 2},
+    "05_simulator_check": {"stride": 5, "pde_points": 5, "n_train": 600, "degree": 3, "n_points": 11,
+                           "n_starts": 2},
 }
 """Parameter overrides of quick mode, per notebook."""
 

@@ -303,30 +303,34 @@ def plot_profile_predictions(result, design_model, data, index: int, space, outp
     return fig
 
 
-def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""):
-    """Emulator (red) and simulator (cyan) profiles per design (rows) and parameter (columns).
+def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = "",
+                         pde: dict | None = None):
+    """Emulator (red) profiles, the simulator along their paths (cyan) and, given, the PDE's own
+    profiles (black), per design (rows) and parameter (columns).
 
     Parameters
     ----------
     emulator, simulator : dict
         {design: {parameter index: Profile}}.
+    pde : dict, optional
+        {design: {parameter index: PDEProfile}}.
     """
-    import numpy as np
-
     from .identifiability import THRESHOLD
 
     designs = list(simulator)
     indices = sorted(next(iter(simulator.values())))
     fig, axes = plt.subplots(len(designs), len(indices), figsize=(3 * len(indices), 2.4 * len(designs)),
                              squeeze=False)
+    curves = [(emulator, "tab:red", "emulator", None), (simulator, "c", "simulator on its path", ".")]
+    if pde is not None:
+        curves.append((pde, "k", "PDE profile", None))
     for row, design in enumerate(designs):
         for col, i in enumerate(indices):
             ax = axes[row, col]
-            for profiles, colour, label in ((emulator, "tab:red", "emulator"),
-                                            (simulator, "c", "simulator")):
+            for profiles, colour, label, marker in curves:
                 prof = profiles[design][i]
                 ax.plot(_natural(space, i, prof.grid), prof.nll - prof.nll_min, color=colour,
-                        label=label, marker="." if profiles is simulator else None, ms=3)
+                        label=label, marker=marker, ms=3, lw=1.2)
             ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--", label="95 % threshold")
             ax.set_ylim(-0.2, 4 * THRESHOLD)
             format_parameter_axis(ax, space, i)

@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .emulator import DEFAULT_OUTPUTS
-from .identifiability import (Profile, StudyResult, block_weights, design_outputs,
+from .identifiability import (ErrorModel, MeasurementNoise, Profile, StudyResult, design_outputs,
                               interval_from_path)
 
 
@@ -35,7 +35,8 @@ def profile_points(results: Sequence[StudyResult], stride: int = 1) -> np.ndarra
 
 
 def reevaluate(results: Sequence[StudyResult], space, data: dict,
-               simulate_table: Callable[[np.ndarray], dict], stride: int = 1) -> dict:
+               simulate_table: Callable[[np.ndarray], dict], stride: int = 1,
+               measurement: MeasurementNoise = MeasurementNoise()) -> dict:
     """Simulator profiles along the emulator profiles' paths.
 
     Parameters
@@ -51,6 +52,9 @@ def reevaluate(results: Sequence[StudyResult], space, data: dict,
         rows (n, P); NaN rows mark failed simulations.
     stride : int
         Use every ``stride``-th profile point.
+    measurement : MeasurementNoise
+        The measurement noise of the simulator's likelihood (default the
+        study's; the simulator has no emulator error).
 
     Returns
     -------
@@ -66,9 +70,9 @@ def reevaluate(results: Sequence[StudyResult], space, data: dict,
     for result in results:
         outputs = design_outputs(result.design)
         y = np.concatenate([data[q] for q in outputs])
-        weights = block_weights(y, [len(data[q]) for q in outputs])
+        whitening = ErrorModel(measurement).whitening(outputs, [data[q] for q in outputs])
         model_y = np.concatenate([simulated[q] for q in outputs], axis=1)
-        nll_all = 0.5 * np.sum(((y - model_y) * weights) ** 2, axis=1)
+        nll_all = 0.5 * np.sum(((y - model_y) @ whitening.T) ** 2, axis=1)
         nll_fit = float(nll_all[lookup[result.fit.theta.tobytes()]])
         profiles = {}
         for index, prof in result.profiles.items():
@@ -98,19 +102,29 @@ def ensemble_simulator(model: str, store_root: str | Path, workers: int | None =
     return simulate_table
 
 
-def compare(emulator: dict, simulator: dict, space) -> dict:
-    """Intervals, classes and profile differences of emulator and simulator profiles.
+def compare(emulator: dict, simulator: dict, space, pde: dict | None = None,
+            end_tolerance: float = 0.1) -> dict:
+    """Intervals, classes and profile differences of emulator, simulator and PDE profiles.
 
     Parameters
     ----------
     emulator, simulator : dict
         {design: {index: Profile}} (the simulator's from :func:`reevaluate`).
+    pde : dict, optional
+        {design: {index: PDEProfile}}, the simulator's own profiles
+        (:func:`~hemolib.identifiability.simulated.pde_profiles`).
+    end_tolerance : float
+        A closed emulator end agrees with the PDE's when within this fraction of
+        the PDE interval's width.
 
     Returns
     -------
     dict
         {design: {param: {"emulator_ci", "simulator_ci", "emulator_class",
-        "simulator_class", "agree", "max_abs_diff_dnll"}}}, intervals in natural units.
+        "simulator_class", "agree", "max_abs_diff_dnll"}}}, intervals in natural
+        units; with ``pde`` also "pde_ci", "pde_class", "agree_pde" (emulator
+        and PDE classes) and "ends_within" (per end: whether both are closed
+        and within ``end_tolerance``; None where either is open).
     """
     out = {}
     for design, profiles in simulator.items():
@@ -128,10 +142,21 @@ def compare(emulator: dict, simulator: dict, space) -> dict:
             sim_valid = sim.nll[valid]
             # each profile relative to its own minimum over the compared points
             diff = (emu_on_sim - emu_on_sim.min(initial=np.inf)) - (sim_valid - sim_valid.min(initial=np.inf))
-            out[design][space.names[index]] = {
+            entry = {
                 "emulator_ci": [natural(e_int.lower), natural(e_int.upper)],
                 "simulator_ci": [natural(s_int.lower), natural(s_int.upper)],
                 "emulator_class": e_int.classification, "simulator_class": s_int.classification,
                 "agree": e_int.classification == s_int.classification,
                 "max_abs_diff_dnll": float(np.max(np.abs(diff))) if diff.size else None}
+            if pde is not None:
+                p_int = pde[design][index].interval
+                width = (p_int.upper - p_int.lower if None not in (p_int.lower, p_int.upper)
+                         else pde[design][index].grid[-1] - pde[design][index].grid[0])
+                ends = [None if None in (e, p) else bool(abs(e - p) <= end_tolerance * width)
+                        for e, p in ((e_int.lower, p_int.lower), (e_int.upper, p_int.upper))]
+                entry.update({"pde_ci": [natural(p_int.lower), natural(p_int.upper)],
+                              "pde_class": p_int.classification,
+                              "agree_pde": e_int.classification == p_int.classification,
+                              "ends_within": ends})
+            out[design][space.names[index]] = entry
     return out

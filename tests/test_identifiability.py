@@ -45,7 +45,7 @@ def linear(matrix, bound=50.0):
 
 def unit_problem(model, n_data):
     """Residuals (0 - values) with unit weights: -LL = |values|^2 / 2."""
-    return Problem(model, np.zeros(n_data), np.ones(n_data), np.arange(model.dim), np.zeros(model.dim))
+    return Problem(model, np.zeros(n_data), np.eye(n_data), np.arange(model.dim), np.zeros(model.dim))
 
 
 def two_branch(eps=1.0, delta=0.05):
@@ -97,7 +97,7 @@ def test_linear_gaussian_interval_ends_are_analytic():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(40, 3))
     data = a @ np.array([2.0, -3.0, 4.0]) + 0.5 * rng.normal(size=40)
-    problem = Problem(linear(a), data, np.ones(40), np.arange(3), np.zeros(3))
+    problem = Problem(linear(a), data, np.eye(40), np.arange(3), np.zeros(3))
     fit = fit_mle(problem, n_starts=3)
     covariance = np.linalg.inv(a.T @ a)
     result = profile_problem(problem, fit, options=ProfileOptions(n_points=21))
@@ -124,7 +124,7 @@ def test_nonlinear_profile_points_are_conditional_optima():
 
     model = Model(function, [0.1, 0.05, -2.0], [5.0, 3.0, 2.0])
     data = function(np.array([2.0, 0.7, 0.5]))[0] + 0.02 * np.random.default_rng(1).normal(size=t.size)
-    problem = Problem(model, data, np.full(t.size, 10.0), np.arange(3), np.zeros(3))
+    problem = Problem(model, data, 10.0 * np.eye(t.size), np.arange(3), np.zeros(3))
     fit = fit_mle(problem, n_starts=5)
     for index in range(3):
         prof = profile(problem, fit, index, ProfileOptions(n_points=9))
@@ -168,7 +168,7 @@ def test_profile_minimum_away_from_supplied_mle_gives_the_right_interval():
     rng = np.random.default_rng(2)
     a = rng.normal(size=(30, 2))
     data = a @ np.array([1.0, 2.0]) + 0.3 * rng.normal(size=30)
-    problem = Problem(linear(a, 20.0), data, np.ones(30), np.arange(2), np.zeros(2))
+    problem = Problem(linear(a, 20.0), data, np.eye(30), np.arange(2), np.zeros(2))
     best = fit_mle(problem, n_starts=2)
     s = np.sqrt(np.linalg.inv(a.T @ a)[0, 0])
     off = best.theta + np.array([5 * s, 0.0])
@@ -197,7 +197,7 @@ def test_redundant_pair_is_non_identifiable_and_rank_two():
 def test_one_sided_profile_is_practically_non_identifiable():
     """y = theta^3 near theta = 0 on [0, 2]: flat towards the lower bound, steep above."""
     model = Model(lambda th: (np.array([5 * th[0] ** 3]), np.array([[15 * th[0] ** 2]])), [0.0], [2.0])
-    problem = Problem(model, np.array([0.0]), np.ones(1), np.arange(1), np.zeros(1))
+    problem = Problem(model, np.array([0.0]), np.eye(1), np.arange(1), np.zeros(1))
     fit = Fit(np.array([0.0]), 0.0, True, 1, np.zeros((1, 2)), 1)
     prof = profile(problem, fit, 0, ProfileOptions(n_points=21))
     assert prof.interval.classification == CLASSES[1]
@@ -269,7 +269,7 @@ def test_restricted_profile_equals_the_study_window_profile():
     rng = np.random.default_rng(4)
     a = rng.normal(size=(30, 2))
     data = a @ np.array([3.0, 2.0]) + 2.0 * rng.normal(size=30)
-    problem = Problem(linear(a, 10.0), data, np.ones(30), np.arange(2), np.zeros(2))
+    problem = Problem(linear(a, 10.0), data, np.eye(30), np.arange(2), np.zeros(2))
     fit = fit_mle(problem, n_starts=2)
     whole = profile(problem, fit, 0, ProfileOptions(n_points=21))
     lo, hi = profile_range(fit.theta[0], -10.0, 10.0, "study")
@@ -380,7 +380,7 @@ def known_study(emulated):
     truth = space.unit_to_theta(u)
     data = {q: v[0] for q, v in ems.predict(space.from_theta(truth)[None]).items()}
     results = run_study(ems, data, designs=("D3",), subsets={"a": (), "c": ("k1", "k2", "Rp1", "Rd1", "CT1")},
-                        true_theta=truth, options=ProfileOptions(n_points=15, check_every=5),
+                        truth=truth, start_at_truth=True, options=ProfileOptions(n_points=15, check_every=5),
                         n_starts=3, progress=False)
     return space, ems, truth, results
 
@@ -416,7 +416,8 @@ def test_study_profiles_stay_in_bounds_and_summarise(known_study):
     row = rows[0]
     assert row["dataset"] == 7 and row["design"] == "D3" and row["param"] == "k1"
     assert row["range"] == pytest.approx([1e6, 1e8]) and row["profile_range"] == "bounds"
-    assert row["fixed_at"] == "full fit"
+    assert row["fixed_at"] == "none"  # subset (a) fixes nothing
+    assert rows[-1]["subset"] == "c" and rows[-1]["fixed_at"] == "full fit"
     assert set(row["quality"]) == {"points", "failed", "repaired", "at_bound", "outside_training",
                                    "jumps", "check", "mle_replaced"}
     assert {r["class"] for r in rows} <= set(CLASSES)
@@ -435,7 +436,7 @@ def test_save_and_load_round_trip_every_field(known_study, tmp_path):
             np.testing.assert_array_equal(getattr(a.fit, name), getattr(b.fit, name))
         for name in ("nll", "success", "status", "rank"):
             assert getattr(a.fit, name) == getattr(b.fit, name)
-        for name in ("data", "weights", "free", "theta_fixed"):
+        for name in ("data", "whitening", "free", "theta_fixed"):
             np.testing.assert_array_equal(getattr(a.problem, name), getattr(b.problem, name))
         assert a.profiles.keys() == b.profiles.keys()
         for i, p in a.profiles.items():

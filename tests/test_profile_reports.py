@@ -44,7 +44,7 @@ def saved(tmp_path_factory):
     data = {q: v[0] for q, v in emulators.predict(truth[None]).items()}
     results = run_study(emulators, data, designs=("D1", "D3"),
                         subsets={"a": (), "c": ("k1", "k2", "Rp1", "Rd1", "CT1")},
-                        true_theta=space.to_theta(truth), options=ProfileOptions(n_points=9),
+                        start_at_truth=True, truth=space.to_theta(truth), options=ProfileOptions(n_points=9),
                         n_starts=2, progress=False)
     path = folder / "profiles.npz"
     save_studies(path, {3: results}, space, config)
@@ -157,7 +157,26 @@ def test_class_changes_and_tables():
     assert "k3" in report.format_changes(changes)
     assert report.format_changes([]) == "no class differs"
     table = report.class_table(after, ["k1", "k2", "k3"])
-    assert "  0  (a)   D3         N      -      P   1/5" in table
+    assert "  0  (a)        D3         N      -      P   1/5" in table
+
+
+def test_truth_coverage_counts_identifiable_intervals_excluding_the_truth():
+    def row(subset, held, ci, truth, cls="identifiable"):
+        return {"dataset": 0, "subset": subset, "fixed_at": held, "design": "D3", "param": "k3",
+                "class": cls, "ci": ci, "range": [0.0, 10.0], "truth": truth, "rank": 1,
+                "max_rank": 5, "quality": {}}
+
+    rows = [row("a", "none", [1.0, 2.0], 1.5), row("c", "truth", [1.0, 2.0], 1.5),
+            row("c", "full fit", [1.0, 2.0], 2.5), row("c", "full fit", [None, 2.0], 0.5,
+                                                        "practically non-identifiable")]
+    assert report.misses_truth(rows[2]) and not report.misses_truth(rows[3])  # open end: to 0
+    coverage = {(c["subset"], c["fixed_at"]): c for c in report.truth_coverage(rows)}
+    assert coverage["a", "none"]["contain"] == 1 and coverage["c", "truth"]["missed"] == []
+    assert coverage["c", "full fit"] == {"subset": "c", "fixed_at": "full fit", "identifiable": 1,
+                                         "contain": 0, "missed": [(0, "D3", "k3")]}
+    table = report.class_table(rows[:3], ["k3"])
+    assert "  0  (c)  fit   D3        I*   1/5" in table and "  0  (c)  truth D3         I   1/5" in table
+    assert "1 of   1" in report.format_coverage(report.truth_coverage(rows[:1]))
 
 
 def test_summary_rows_carry_quality_and_feed_the_quality_table(saved):

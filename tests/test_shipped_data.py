@@ -14,7 +14,8 @@ from hemolib.simulator.settings import SolverSettings
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 SHIPPED = {("windkessel", "train"): (2500, 1), ("windkessel", "test"): (100, 2),
-           ("structured-tree", "train"): (3000, 3), ("structured-tree", "test"): (100, 4)}
+           ("structured-tree", "train"): (3000, 3), ("structured-tree", "test"): (100, 4),
+           ("windkessel", "validation"): (600, 5), ("structured-tree", "validation"): (600, 6)}
 
 
 @pytest.mark.parametrize("model, split", list(SHIPPED))

@@ -7,7 +7,8 @@ import pytest
 
 from hemolib import parameter_space
 from hemolib.emulator import PCAPCE, EmulatorSet
-from hemolib.identifiability import ProfileOptions, run_study
+from hemolib.identifiability import EmulatedDesign, ProfileOptions, run_study
+from hemolib.identifiability.simulated import pde_profiles
 from hemolib.simulator_check import compare, profile_points, reevaluate
 
 
@@ -26,7 +27,7 @@ def study():
     truth = space.sample(1, seed=9)
     data = {q: v[0] for q, v in ems.predict(truth).items()}
     results = run_study(ems, data, designs=("D1", "D3"), subsets={"d": ("k1", "k2", "rmin", "beta")},
-                        true_theta=space.to_theta(truth[0]), options=ProfileOptions(n_points=11),
+                        start_at_truth=True, truth=space.to_theta(truth[0]), options=ProfileOptions(n_points=11),
                         n_starts=2, progress=False)
     return space, ems, data, results
 
@@ -78,3 +79,42 @@ def test_stride_and_failed_simulations(study):
     assert all(e["simulator_class"] in ("identifiable", "practically non-identifiable",
                                         "non-identifiable")
                for d in summary.values() for e in d.values())
+
+
+class StandIn:
+    """The emulated design with the interface of a simulated one."""
+
+    def __init__(self, emulators, outputs):
+        self.design = EmulatedDesign(emulators, outputs)
+        self.dim, self.lower, self.upper = self.design.dim, self.design.lower, self.design.upper
+        self.simulations = 0
+
+    def values(self, theta):
+        self.simulations += 1
+        return self.design.values(theta)
+
+    def jacobian(self, theta, columns):
+        return self.design.evaluate(theta)[1][:, list(columns)]
+
+
+def test_pde_profiles_of_a_stand_in_simulator_match_the_emulator_profiles(study):
+    """Profiling the emulators as if they were the simulator gives the emulator profiles:
+    the same classes, each closed end within 10 % of the interval's width (the summary's
+    criterion) and in fact within 1 %."""
+    space, ems, data, results = study
+    pde = pde_profiles(results, data, n_points=15, progress=False,
+                       simulator=lambda model, outputs, settings: StandIn(ems, outputs))
+    summary = compare({r.design: r.profiles for r in results},
+                      reevaluate(results, space, data, ems.predict), space, pde)
+    for result in results:
+        for index, prof in result.profiles.items():
+            mine = pde[result.design][index]
+            assert mine.simulations > 0
+            entry = summary[result.design][space.names[index]]
+            assert entry["agree_pde"] and entry["pde_class"] == prof.interval.classification
+            assert all(e in (None, True) for e in entry["ends_within"])
+            for e, p in ((prof.interval.lower, mine.interval.lower),
+                         (prof.interval.upper, mine.interval.upper)):
+                assert (e is None) == (p is None)
+                if e is not None:
+                    assert abs(e - p) <= 0.01 * (prof.grid[-1] - prof.grid[0])

@@ -12,7 +12,6 @@ from scipy.optimize import least_squares
 from scipy.stats import qmc
 
 from ..errors import HemolibError
-from ..polynomials import expansion_gradient, expansion_values
 from .likelihood import Problem
 
 
@@ -102,45 +101,19 @@ def _damped_step(normal, grad, damping, keep):
     return step
 
 
-@njit(cache=True, error_model="numpy")
-def _residuals(theta, data, weights, lower, scale, mean, components, degree, parent, var, deg,
-               first_leaf, coef):
-    u = (theta - lower) * scale - 1.0
-    return (data - mean - components @ expansion_values(u, degree, parent, var, deg, first_leaf,
-                                                        coef)) * weights
-
-
-@njit(cache=True, error_model="numpy")
-def _residuals_jacobian(theta, free, data, weights, lower, scale, mean, components, degree,
-                        parent, var, deg, first_leaf, coef, nodes):
-    u = (theta - lower) * scale - 1.0
-    out = expansion_gradient(u, degree, parent, var, deg, first_leaf, coef, nodes)
-    r = (data - mean - components @ np.ascontiguousarray(out[:, 0])) * weights
-    dscores = np.empty((out.shape[0], free.size))
-    for j in range(free.size):
-        dscores[:, j] = out[:, free[j] + 1] * scale[free[j]]
-    jac = components @ dscores
-    for i in range(jac.shape[0]):
-        jac[i] *= -weights[i]
-    return r, jac
-
-
-@njit(cache=True, error_model="numpy")
-def _lm_emulated(x, free, theta, lo, hi, max_iterations, tol, data, weights, lower, scale, mean,
-                 components, degree, parent, var, deg, first_leaf, coef):
-    """:func:`refine` for an emulated design, compiled (see :meth:`EmulatedDesign.kernel_arrays`)."""
-    nodes = np.zeros((parent.size, lower.size + 1))
+@njit(error_model="numpy")  # not cached: numba's cache loses compiled function arguments
+def _lm(x, free, theta, lo, hi, max_iterations, tol, residuals, jacobian, wdata, args):
+    """:func:`refine` for models with compiled residuals: ``residuals(theta, wdata, args)`` and
+    ``jacobian(theta, free, wdata, args) -> (residuals, d residuals / d theta'[free])``."""
     theta = theta.copy()
     x = np.minimum(np.maximum(x, lo), hi)
     theta[free] = x
-    r = _residuals(theta, data, weights, lower, scale, mean, components, degree, parent, var, deg,
-                   first_leaf, coef)
+    r = residuals(theta, wdata, args)
     cost = 0.5 * (r @ r)
     damping = 1e-6
     for _ in range(max_iterations):
         theta[free] = x
-        r, jac = _residuals_jacobian(theta, free, data, weights, lower, scale, mean, components,
-                                     degree, parent, var, deg, first_leaf, coef, nodes)
+        r, jac = jacobian(theta, free, wdata, args)
         grad = jac.T @ r
         normal = jac.T @ jac
         # variables at a bound whose gradient pushes outward stay there
@@ -152,8 +125,7 @@ def _lm_emulated(x, free, theta, lo, hi, max_iterations, tol, data, weights, low
             if abs(grad @ (trial - x)) <= tol * (1.0 + cost):
                 return x, cost, LM_CONVERGED  # the model predicts no further decrease
             theta[free] = trial
-            r_trial = _residuals(theta, data, weights, lower, scale, mean, components, degree,
-                                 parent, var, deg, first_leaf, coef)
+            r_trial = residuals(theta, wdata, args)
             cost_trial = 0.5 * (r_trial @ r_trial)
             if cost_trial <= cost:
                 break
@@ -173,7 +145,7 @@ def refine(problem: Problem, x0: np.ndarray, max_iterations: int = 100, tol: flo
            ) -> tuple[np.ndarray, float, int]:
     """A bounded local fit from a start, as lean as possible (the profiles' many fits).
 
-    For emulated designs (models with ``kernel_arrays()``), a compiled bounded
+    For emulated designs (models with ``kernel(whitening)``), a compiled bounded
     Levenberg-Marquardt: steps projected onto the bounds, accepted when they
     lower the cost, stopping when the linearised model predicts a decrease of
     -LL below ``tol`` x (1 + -LL). Where it reaches ``max_iterations`` (an
@@ -192,10 +164,9 @@ def refine(problem: Problem, x0: np.ndarray, max_iterations: int = 100, tol: flo
     """
     lo, hi = problem.bounds
     x0 = np.asarray(x0, dtype=float)
-    if hasattr(problem.model, "kernel_arrays"):
-        x, cost, status = _lm_emulated(x0, problem.free, problem.theta_fixed, lo, hi,
-                                       max_iterations, tol, problem.data, problem.weights,
-                                       *problem.model.kernel_arrays())
+    if hasattr(problem.model, "kernel"):
+        x, cost, status = _lm(x0, problem.free, problem.theta_fixed, lo, hi, max_iterations, tol,
+                              *problem.kernel())
         if status == LM_CONVERGED:
             return x, float(cost), LM_CONVERGED
         # a hard start (ill-conditioned, large residuals): the trust-region method from it

@@ -11,8 +11,9 @@ basin even where another is lower. The repair therefore combines
   parameter is moved to the point's value (one batch evaluation) are re-fitted;
 * fresh Latin-hypercube starts at every point, every round, and in the first
   round at every other point one start of scipy's trust-region reflective
-  method, whose interior path reaches basins next to the bounds that the
-  projected steps of the compiled fit tend to miss;
+  method (at the range's two ends as many as the other probes), whose
+  interior path reaches basins next to the bounds that the projected steps
+  of the compiled fit tend to miss;
 * sweeps that propagate any improvement to the neighbours in both directions;
 * grid refinement where the profile changes fast near the threshold or jumps,
   and perturbed restarts at the ends of a remaining jump;
@@ -34,16 +35,6 @@ from .quality import find_jumps
 
 FAILED = -99
 """Status of a profile point whose fit failed."""
-
-
-def batch_nll(problem: Problem, thetas: np.ndarray) -> np.ndarray:
-    """-LL at several full theta' rows (one batch evaluation where the model offers
-    ``values_many``)."""
-    if hasattr(problem.model, "values_many"):
-        values = problem.model.values_many(thetas)
-    else:
-        values = np.array([problem.model.evaluate(t)[0] for t in thetas])
-    return 0.5 * np.sum(((problem.data - values) * problem.weights) ** 2, axis=1)
 
 
 class Library:
@@ -104,7 +95,7 @@ class Library:
             rows = rows[~np.all(np.abs(rows - current) * self._scale < 1e-6, axis=1)]
         if not len(rows):
             return []
-        return list(rows[np.argsort(batch_nll(self.problem, rows), kind="stable")[:n]])
+        return list(rows[np.argsort(self.problem.nll_many(rows), kind="stable")[:n]])
 
 
 class Path:
@@ -339,6 +330,11 @@ def repair_round(path: Path, options, rng: np.random.Generator, first: bool = Fa
         if first and options.reflective_every and k % options.reflective_every == 0:
             probe = path.lhs_starts(1, rng)
             changed |= path.offer(k, path.best_fit(path.grid[k], probe, reflective=True))
+        if first and options.reflective_every and k in (0, path.size - 1):
+            # the range's ends, where basins with nuisance parameters at their bounds
+            # (reached by the reflective method) cross the profile most often
+            probes = path.lhs_starts(options.n_probes, rng)
+            changed |= path.offer(k, path.best_fit(path.grid[k], probes, reflective=True))
     changed |= sweep(path)
     new = refinement_points(path, options.delta, 1e-4 * (path.grid[-1] - path.grid[0]))
     for value in new:

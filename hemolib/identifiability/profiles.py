@@ -528,29 +528,45 @@ def restrict_profile(problem: Problem, prof: Profile, lower: float, upper: float
     return dataclasses.replace(restricted, check=prof.check, mle_replaced=prof.mle_replaced)
 
 
+def interval_on_points(grid: np.ndarray, nll: np.ndarray, delta: float, solve) -> Interval:
+    """An interval from profile points (NaN -LL for failed fits) and their own minimum.
+
+    The interval is the hull of the points within ``delta`` of the minimum;
+    each end is ``solve(inside, outside, level)``, the crossing between the
+    last point below the level and the next one (None if it cannot be found),
+    and open where no point lies beyond (``"range end"``) or that point or
+    the solution failed (``"failed fits"``).
+    """
+    finite = np.isfinite(nll)
+    level = float(np.min(nll[finite])) + delta
+    below = np.flatnonzero(finite & (nll <= level))
+    ends, reasons = [], []
+    for edge, side in ((below[0], -1), (below[-1], 1)):
+        j = edge + side
+        end = None if not 0 <= j < grid.size or not finite[j] else solve(edge, j, level)
+        ends.append(end)
+        reasons.append(None if end is not None else
+                       "range end" if not 0 <= j < grid.size else "failed fits")
+    bounded = sum(e is not None for e in ends)
+    span = slice(below[0], below[-1] + 1)
+    return Interval(ends[0], ends[1], CLASSES[2 - bounded], level, reasons[0], reasons[1],
+                    bool(np.any(nll[span][finite[span]] > level)))
+
+
 def interval_from_path(prof: Profile, delta: float = THRESHOLD) -> Interval:
     """An interval from a profile's points alone, crossings interpolated linearly.
 
     For curves that cannot be re-fitted, such as a simulator evaluated along an
     emulator's path; :func:`profile_problem` solves for the crossings instead.
+    Failed points are left out.
     """
     finite = np.isfinite(prof.nll)
     if not finite.any():
         raise IdentifiabilityError(f"the profile of parameter {prof.index} has no finite point")
     grid, nll = prof.grid[finite], prof.nll[finite]
-    level = float(nll.min()) + delta
-    below = np.flatnonzero(nll <= level)
-    ends, reasons = [], []
-    for edge, side in ((below[0], -1), (below[-1], 1)):
-        j = edge + side
-        if not 0 <= j < grid.size:
-            ends.append(None)
-            reasons.append("range end")
-            continue
-        w = (level - nll[edge]) / (nll[j] - nll[edge])
-        ends.append(float(grid[edge] + w * (grid[j] - grid[edge])))
-        reasons.append(None)
-    bounded = sum(e is not None for e in ends)
-    return Interval(ends[0], ends[1], CLASSES[2 - bounded], level, reasons[0], reasons[1],
-                    bool(np.any(nll[below[0]:below[-1] + 1] > level)))
 
+    def linear(edge, j, level):
+        w = (level - nll[edge]) / (nll[j] - nll[edge])
+        return float(grid[edge] + w * (grid[j] - grid[edge]))
+
+    return interval_on_points(grid, nll, delta, linear)

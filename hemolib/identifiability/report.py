@@ -11,25 +11,70 @@ SHORT = {"identifiable": "I", "practically non-identifiable": "P", "non-identifi
 
 
 def _key(row: dict) -> tuple:
-    return row["dataset"], row["subset"], row["design"], row["param"]
+    return row["dataset"], row["subset"], row.get("fixed_at"), row["design"], row["param"]
+
+
+HELD = {"none": "", "full fit": "fit", "truth": "truth", "given": "given"}
+"""Short names of what reduced subsets hold their fixed parameters at, in the tables."""
 
 
 def class_table(rows: Sequence[dict], names: Sequence[str]) -> str:
-    """One line per data set, subset and design: the class of every parameter (I, P, N; ``-``
-    fixed) and the Jacobian rank."""
+    """One line per data set, subset, choice of fixed values and design: the class of every
+    parameter (I, P, N; ``-`` fixed), with ``*`` where the interval excludes the true value
+    (rows with ``truth``), and the Jacobian rank."""
     groups: dict = defaultdict(dict)
     ranks = {}
     for row in rows:
-        group = (row["dataset"], row["subset"], row["design"])
-        groups[group][row["param"]] = SHORT[row["class"]]
+        group = (row["dataset"], row["subset"], HELD[row.get("fixed_at", "none")], row["design"])
+        groups[group][row["param"]] = SHORT[row["class"]] + ("*" if misses_truth(row) else "")
         ranks[group] = f"{row['rank']}/{row['max_rank']}"
-    lines = ["row subset design  " + " ".join(f"{n:>6s}" for n in names) + "   rank"]
-    for (dataset, subset, design), classes in groups.items():
-        lines.append(f"{dataset:3d}  ({subset})   {design}    "
+    lines = ["row subset held  design  " + " ".join(f"{n:>6s}" for n in names) + "   rank"]
+    for (dataset, subset, held, design), classes in groups.items():
+        lines.append(f"{dataset:3d}  ({subset})  {held:5s} {design}    "
                      + " ".join(f"{classes.get(n, '-'):>6s}" for n in names)
-                     + f"   {ranks[dataset, subset, design]}")
-    lines.append("I identifiable, P practically non-identifiable, N non-identifiable, - fixed")
+                     + f"   {ranks[dataset, subset, held, design]}")
+    lines.append("I identifiable, P practically non-identifiable, N non-identifiable, - fixed; "
+                 "* interval excludes the true value; held: what the fixed parameters are held "
+                 "at (fit: the design's full fit, as in the study; truth: the true values)")
     return "\n".join(lines)
+
+
+def misses_truth(row: dict) -> bool:
+    """Whether a row's interval (both ends; an open end extends to the range's edge)
+    excludes its true value (False without one)."""
+    truth = row.get("truth")
+    if truth is None:
+        return False
+    lower = row["range"][0] if row["ci"][0] is None else row["ci"][0]
+    upper = row["range"][1] if row["ci"][1] is None else row["ci"][1]
+    return not lower <= truth <= upper
+
+
+def truth_coverage(rows: Sequence[dict]) -> list[dict]:
+    """Per subset and choice of fixed values: how many intervals classed identifiable contain
+    the true value (rows with ``truth``).
+
+    Returns
+    -------
+    list of dict
+        ``subset``, ``fixed_at``, ``identifiable``, ``contain`` and ``missed``
+        (data set, design, parameter of each interval excluding the truth).
+    """
+    groups: dict = defaultdict(list)
+    for row in rows:
+        if row["class"] == "identifiable" and row.get("truth") is not None:
+            groups[row["subset"], row.get("fixed_at", "none")].append(row)
+    return [{"subset": subset, "fixed_at": held, "identifiable": len(group),
+             "contain": sum(not misses_truth(r) for r in group),
+             "missed": [(r["dataset"], r["design"], r["param"]) for r in group if misses_truth(r)]}
+            for (subset, held), group in sorted(groups.items())]
+
+
+def format_coverage(coverage: Sequence[dict]) -> str:
+    """:func:`truth_coverage` as text lines."""
+    return "\n".join(f"subset ({c['subset']}) held at {c['fixed_at']:8s}: {c['contain']:3d} of "
+                     f"{c['identifiable']:3d} identifiable intervals contain the true value"
+                     + (f"; missed {c['missed']}" if c["missed"] else "") for c in coverage)
 
 
 def quality_table(rows: Sequence[dict], check_tolerance: float = 0.01) -> str:
@@ -39,13 +84,14 @@ def quality_table(rows: Sequence[dict], check_tolerance: float = 0.01) -> str:
     ``check_tolerance``), and whether the MLE was replaced."""
     groups: dict = defaultdict(list)
     for row in rows:
-        groups[row["dataset"], row["subset"], row["design"]].append(row["quality"])
-    lines = ["row subset design profiles points repaired failed jumps outside  check (>tol)  MLE"]
-    for (dataset, subset, design), quality in groups.items():
+        groups[row["dataset"], row["subset"], HELD[row.get("fixed_at", "none")],
+               row["design"]].append(row["quality"])
+    lines = ["row subset held  design profiles points repaired failed jumps outside  check (>tol)  MLE"]
+    for (dataset, subset, held, design), quality in groups.items():
         checks = [q["check"] for q in quality if q["check"] is not None]
         check = f"{max(checks):8.2g} ({sum(c > check_tolerance for c in checks)})" if checks else "       -    "
         lines.append(
-            f"{dataset:3d}  ({subset})   {design}  {len(quality):8d} {sum(q['points'] for q in quality):6d} "
+            f"{dataset:3d}  ({subset})  {held:5s} {design}  {len(quality):8d} {sum(q['points'] for q in quality):6d} "
             f"{sum(q['repaired'] for q in quality):8d} {sum(q['failed'] for q in quality):6d} "
             f"{sum(q['jumps'] for q in quality):5d} {sum(q['outside_training'] for q in quality):7d} "
             f"{check}  {'replaced' if any(q['mle_replaced'] for q in quality) else 'kept'}")
@@ -67,6 +113,7 @@ def class_changes(before: Sequence[dict], after: Sequence[dict]) -> list[dict]:
         old = earlier.get(_key(row))
         if old is not None and old["class"] != row["class"]:
             changes.append({"dataset": row["dataset"], "subset": row["subset"],
+                            "fixed_at": row.get("fixed_at", "none"),
                             "design": row["design"], "param": row["param"],
                             "before": old["class"], "after": row["class"],
                             "ci_before": old["ci"], "ci_after": row["ci"]})
@@ -140,6 +187,6 @@ def format_changes(changes: Sequence[dict]) -> str:
     def ci(values):
         return "[" + ", ".join("-" if v is None else f"{v:.4g}" for v in values) + "]"
 
-    return "\n".join(f"row {c['dataset']:3d} ({c['subset']}) {c['design']} {c['param']:6s} "
+    return "\n".join(f"row {c['dataset']:3d} ({c['subset']}) {HELD[c['fixed_at']]:5s} {c['design']} {c['param']:6s} "
                      f"{c['before']:29s} {ci(c['ci_before']):24s} -> {c['after']:29s} "
                      f"{ci(c['ci_after'])}" for c in changes)

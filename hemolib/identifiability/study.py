@@ -7,14 +7,16 @@ import concurrent.futures as cf
 import json
 import warnings
 from dataclasses import dataclass, field, replace
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from ..datasets import atomic_savez
 from ..emulator import DEFAULT_OUTPUTS, EmulatorSet, training_mask
 from ..errors import IdentifiabilityError
-from .likelihood import EmulatedDesign, Problem, design_outputs, make_problem
+from .likelihood import Problem, design_outputs, make_problem
+from .models import EmulatedDesign
+from .noise import STUDY_ERRORS, ErrorModel
 from .optimize import Fit, fit_mle, jacobian_rank
 from .quality import ProfileCheck, check_profile
 from .profiles import (Interval, ProblemProfiles, Profile, ProfileOptions, lowest_point,
@@ -42,18 +44,21 @@ class StudyResult:
     fixed : tuple of int
         Fixed parameter indices.
     fit : Fit
-        The MLE of the free parameters (the fixed ones at the values of ``fixed_at``).
+        The MLE of the free parameters (the fixed ones held as ``fixed_at`` says).
     profiles : dict
         {parameter index: Profile}, each with its interval.
     max_rank : int
         The largest rank the design's emulated outputs allow (components x blocks).
     fixed_at : str
         What the fixed parameters are held at: ``"full fit"`` (the design's MLE
-        with every parameter free, as in the study).
+        with every parameter free, as in the study), ``"truth"`` (the true
+        values of synthetic data) or ``"given"`` (values the user gave).
     replaced : int
-        How often the design's MLE was replaced because a profile found a lower point.
+        How often the MLE was replaced because a profile found a lower point.
     problem : Problem or None
         The least-squares problem (None when loaded without emulators).
+    errors : dict
+        The error model of the likelihood (:meth:`ErrorModel.describe`).
     """
 
     design: str
@@ -65,6 +70,7 @@ class StudyResult:
     fixed_at: str = "full fit"
     replaced: int = 0
     problem: Problem | None = field(default=None, repr=False)
+    errors: dict = field(default_factory=lambda: STUDY_ERRORS.describe())
 
     @property
     def intervals(self) -> dict[int, Interval]:
@@ -87,47 +93,93 @@ def warn_rank(n_free: int, max_rank: int, design: str) -> None:
         warnings.warn(message, stacklevel=2)
 
 
-def _problem_task(args) -> ProblemProfiles:
+FIXED_AT = ("full fit", "truth")
+"""What reduced subsets can hold their fixed parameters at, besides user-given values:
+the design's fit with every parameter free (the study) or the true values of synthetic data."""
+
+
+def _problem_task(args) -> tuple[Fit, ProblemProfiles]:
+    """Profile one problem; fit it first when no fit is given (a subset held at values of
+    its own, whose MLE may then be replaced by its profiles)."""
     from threadpoolctl import threadpool_limits
 
-    problem, fit, options = args
+    problem, fit, options, n_starts, seed, extra = args
     with threadpool_limits(1, "blas"):  # the same result in any process, whatever its cores
-        return profile_problem(problem, fit, None, options, max_replacements=0)
+        if fit is None:
+            fit = fit_mle(problem, n_starts=n_starts, seed=seed, extra_starts=extra)
+            return fit, profile_problem(problem, fit, None, options,
+                                        max_replacements=MAX_REPLACEMENTS)
+        return fit, profile_problem(problem, fit, None, options, max_replacements=0)
+
+
+def _held_values(choice, key, full_fit: Fit, truths, space) -> tuple[np.ndarray, str]:
+    """theta' holding a reduced subset's fixed parameters, and the name of the choice."""
+    if isinstance(choice, Mapping):
+        theta = full_fit.theta.copy()
+        natural = space.from_theta(theta)
+        for name, value in choice.items():
+            natural[space.index(name)] = value
+        given = space.to_theta(natural)
+        for name in choice:
+            theta[space.index(name)] = given[space.index(name)]
+        return theta, "given"
+    if choice == "full fit":
+        return full_fit.theta, "full fit"
+    if choice == "truth":
+        if truths is None:
+            raise IdentifiabilityError("fixed_at='truth' needs the true parameters (truths)")
+        return np.asarray(truths[key], dtype=float), "truth"
+    raise IdentifiabilityError(f"fixed_at must be one of {FIXED_AT} or {{parameter: value}}, "
+                               f"got {choice!r}")
 
 
 def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] = ("D1", "D2", "D3"),
-                subsets: dict | None = None, true_thetas: dict | None = None,
-                options: ProfileOptions = ProfileOptions(), n_starts: int = 10,
-                noise: float = 0.0, seed: int = 0, executor=None, progress: bool = True) -> dict:
+                subsets: dict | None = None, *, errors: ErrorModel = STUDY_ERRORS,
+                truths: dict | None = None, start_at_truth: bool = False,
+                fixed_at="full fit", models: dict | None = None,
+                options: ProfileOptions = ProfileOptions(), n_starts: int = 10, seed: int = 0,
+                executor=None, progress: bool = True) -> dict:
     """Profile likelihoods of several data sets for several designs and parameter subsets.
 
     For each data set and design the full model (all parameters free) is
-    fitted first, by multistart (plus the true parameters as a start when
-    given); every subset then holds its fixed parameters at that fit's values
-    and profiles its free ones (:func:`~hemolib.identifiability.profile_problem`).
-    When any profile point of a design lies below the full fit, that fit was
-    not global: it is re-fitted from the point and every subset of the design
-    is profiled again (at most :data:`MAX_REPLACEMENTS` times).
+    fitted first by multistart; every subset then profiles its free parameters
+    (:func:`~hemolib.identifiability.profile_problem`) with its fixed ones held
+    at ``fixed_at``. When a profile point of a problem held at the full fit
+    lies below that fit, the fit was not global: it is re-fitted from the
+    point and every such problem of the design is profiled again (at most
+    :data:`MAX_REPLACEMENTS` times). Subsets held elsewhere are problems of
+    their own, with their own multistart fit.
 
     Parameters
     ----------
     emulators : EmulatorSet
         Emulators of every output of the designs.
     datasets : dict
-        {key: {qoi: (32,) measured series}}, e.g. keyed by test row.
+        {key: {qoi: (32,) series}} data sets.
     designs : sequence of str
         Keys of :data:`DESIGNS`, or QoI names joined by ``+`` (e.g. ``"P1+A3"``).
     subsets : dict, optional
         {name: fixed parameter names}; default the model's :data:`SUBSETS`.
-    true_thetas : dict, optional
-        {key: theta'} of the data's parameters, used as an extra start of the full fit.
+    errors : ErrorModel
+        Measurement noise plus emulator error (default: the study's weights,
+        the emulator taken as exact).
+    truths : dict, optional
+        {key: theta'} of the data's true parameters (synthetic data).
+    start_at_truth : bool
+        Add the true parameters as a start of every fit (the study's setting).
+    fixed_at : {"full fit", "truth"}, mapping, or a tuple of them
+        What reduced subsets hold their fixed parameters at: the design's full
+        fit (the study), the true values, or {parameter: natural value}; a
+        tuple profiles each reduced subset once per choice.
+    models : dict, optional
+        {(key, design): model} replacing the global emulated design (e.g. a
+        refined one).
     options : ProfileOptions
         Range, grid, repair and check settings of the profiles.
     n_starts : int
-        Latin-hypercube starts of the full fit.
-    noise, seed : float, int
-        Relative Gaussian noise added to the data (see :func:`make_problem`);
-        ``seed`` also seeds the starts.
+        Latin-hypercube starts of each multistart fit.
+    seed : int
+        Seed of the starts.
     executor : concurrent.futures.Executor, optional
         Runs the problems in parallel (default: in this process).
     progress : bool
@@ -136,7 +188,9 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
     Returns
     -------
     dict
-        {key: [StudyResult]}, one result per design and subset.
+        {key: [StudyResult]}, per data set its designs x subsets x choices of
+        ``fixed_at``, in that order (a subset without fixed parameters once,
+        ``fixed_at="none"``).
     """
     from tqdm.auto import tqdm
 
@@ -144,75 +198,100 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
     subsets = SUBSETS[space.model] if subsets is None else subsets
     fixed_of = {name: tuple(space.index(n) for n in names) for name, names in subsets.items()}
     free_of = {name: np.setdiff1d(np.arange(space.dim), fixed) for name, fixed in fixed_of.items()}
-    models = {design: EmulatedDesign(emulators, design_outputs(design)) for design in designs}
+    choices = tuple(fixed_at) if isinstance(fixed_at, (tuple, list)) else (fixed_at,)
+    if start_at_truth and truths is None:
+        raise IdentifiabilityError("start_at_truth needs the true parameters (truths)")
     bases, fits, replaced = {}, {}, {}
     for key, data in datasets.items():
-        for design, model in models.items():
-            y = np.concatenate([np.asarray(data[q], dtype=float) for q in model.outputs])
-            bases[key, design] = base = make_problem(model, y, model.block_sizes, noise=noise,
-                                                     seed=seed)
-            extra = () if true_thetas is None else (true_thetas[key],)
+        for design in designs:
+            model = (models or {}).get((key, design)) or EmulatedDesign(emulators,
+                                                                        design_outputs(design))
+            blocks = [np.asarray(data[q], dtype=float) for q in model.outputs]
+            bases[key, design] = base = make_problem(
+                model, np.concatenate(blocks), model.block_sizes,
+                whitening=errors.whitening(model.outputs, blocks))
+            extra = (truths[key],) if start_at_truth else ()
             fits[key, design] = fit_mle(base, n_starts=n_starts, seed=seed, extra_starts=extra)
             replaced[key, design] = 0
-    for design, model in models.items():
-        for free in free_of.values():
-            warn_rank(free.size, model.n_components * len(model.outputs), design)
+            for free in free_of.values():
+                warn_rank(free.size, model.n_components * len(model.outputs), design)
+    # problems (key, design, subset, held at); those held at the full fit depend on it
+    held = {}
+    for key, design in bases:
+        for name in subsets:
+            for choice in (choices if fixed_of[name] else ("full fit",)):
+                held[key, design, name, _choice_name(choice) if fixed_of[name] else "none"] = choice
     outcomes: dict = {}
-    pending = list(bases)
+    pending, first = list(bases), True
     mapper = map if executor is None else executor.map
     bar = tqdm(total=0, disable=not progress, desc="profiled problems", unit="problem")
     while pending:
-        tasks = [((key, design, name), (bases[key, design].with_free(free, fits[key, design].theta),
-                                        fits[key, design], options))
-                 for key, design in pending for name, free in free_of.items()]
+        tasks = []
+        for problem_key, choice in held.items():
+            key, design, name, _ = problem_key
+            on_fit = _choice_name(choice) == "full fit"
+            if (key, design) not in pending or (not on_fit and not first):
+                continue
+            fit = fits[key, design] if on_fit else None
+            theta, _ = _held_values(choice, key, fits[key, design], truths, space)
+            extra = (truths[key],) if start_at_truth and fit is None else ()
+            tasks.append((problem_key, (bases[key, design].with_free(free_of[name], theta), fit,
+                                        options, n_starts, seed, extra)))
         # the largest problems first, so that the workers finish together
         tasks.sort(key=lambda t: -t[1][0].free.size * t[1][0].data.size)
         bar.total += len(tasks)
         bar.refresh()
-        for (task_key, _), outcome in zip(tasks, mapper(_problem_task, [t for _, t in tasks])):
-            outcomes[task_key] = outcome
+        for (problem_key, _), outcome in zip(tasks, mapper(_problem_task, [t[1] for t in tasks])):
+            outcomes[problem_key] = outcome
             bar.update()
         again = []
         for key, design in pending:
-            low, theta = lowest_point(p for (k, d, _), o in outcomes.items() if (k, d) == (key, design)
+            low, theta = lowest_point(p for k, (_, o) in outcomes.items()
+                                      if k[:2] == (key, design) and _choice_name(held[k]) == "full fit"
                                       for p in o.profiles.values())
             if low < fits[key, design].nll - options.tol and replaced[key, design] < MAX_REPLACEMENTS:
                 fits[key, design] = replace_fit(bases[key, design], fits[key, design], theta)
                 replaced[key, design] += 1
                 again.append((key, design))
-        pending = again
+        pending, first = again, False
     bar.close()
-    studies = {}
-    for key in datasets:
-        studies[key] = []
-        for design, model in models.items():
-            fit = fits[key, design]
-            for name, free in free_of.items():
-                problem = bases[key, design].with_free(free, fit.theta)
-                result = StudyResult(design, name, fixed_of[name],
-                                     replace(fit, rank=jacobian_rank(problem, fit.theta[free])),
-                                     max_rank=model.n_components * len(model.outputs),
-                                     replaced=replaced[key, design], problem=problem)
-                for i, prof in outcomes[key, design, name].profiles.items():
-                    result.profiles[i] = replace(prof, mle_replaced=replaced[key, design] > 0)
-                studies[key].append(result)
+    studies = {key: [] for key in datasets}
+    for problem_key, choice in held.items():
+        key, design, name, label = problem_key
+        base = bases[key, design]
+        outcome = outcomes[problem_key][1]
+        fit = outcome.fit
+        times = replaced[key, design] if _choice_name(choice) == "full fit" else outcome.replaced
+        problem = base.with_free(free_of[name], fit.theta)
+        result = StudyResult(design, name, fixed_of[name],
+                             replace(fit, rank=jacobian_rank(problem, fit.theta[free_of[name]])),
+                             max_rank=base.model.n_components * len(base.model.outputs),
+                             fixed_at=label, replaced=times, problem=problem,
+                             errors=errors.describe())
+        for i, prof in outcome.profiles.items():
+            result.profiles[i] = replace(prof, mle_replaced=times > 0)
+        studies[key].append(result)
     return studies
 
 
+def _choice_name(choice) -> str:
+    return "given" if isinstance(choice, Mapping) else str(choice)
+
+
 def run_study(emulators: EmulatorSet, data: dict, designs: Sequence[str] = ("D1", "D2", "D3"),
-              subsets: dict | None = None, true_theta: np.ndarray | None = None,
+              subsets: dict | None = None, truth: np.ndarray | None = None,
               **options) -> list[StudyResult]:
     """:func:`run_studies` for one data set ``data`` ({qoi: (32,) series}).
 
     Parameters
     ----------
-    true_theta : numpy.ndarray, optional
-        theta' of the data's parameters, an extra start of the full fit.
+    truth : numpy.ndarray, optional
+        theta' of the data's true parameters (synthetic data).
     **options
-        Passed to :func:`run_studies` (options, n_starts, executor, progress, ...).
+        Passed to :func:`run_studies` (errors, fixed_at, options, n_starts, ...).
     """
-    thetas = None if true_theta is None else {0: true_theta}
-    return run_studies(emulators, {0: data}, designs, subsets, thetas, **options)[0]
+    truths = None if truth is None else {0: truth}
+    return run_studies(emulators, {0: data}, designs, subsets, truths=truths, **options)[0]
 
 
 def study_window(results: Sequence[StudyResult]) -> list[StudyResult]:
@@ -239,14 +318,16 @@ def _natural(space, index: int, value):
     return float(np.exp(value) if space.log_scaled[index] else value)
 
 
-def summary_rows(results: Sequence[StudyResult], space, dataset: int) -> list[dict]:
+def summary_rows(results: Sequence[StudyResult], space, dataset: int,
+                 truth: np.ndarray | None = None) -> list[dict]:
     """Plain-data rows (natural units) of a study, one per profiled parameter.
 
     Each row holds the data set, subset, design, parameter, MLE, interval
     (``ci``, None for an open end, with ``open`` giving why), class, the
     profiled range in natural units and by name (``profile_range``), the
-    Jacobian rank, what the fixed parameters were held at, and the profile's
-    ``quality`` record (:meth:`Profile.quality`).
+    Jacobian rank, what the fixed parameters were held at, the profile's
+    ``quality`` record (:meth:`Profile.quality`) and, given the true
+    parameters ``truth`` (natural units, synthetic data), the true value.
     """
     rows = []
     for result in results:
@@ -254,6 +335,7 @@ def summary_rows(results: Sequence[StudyResult], space, dataset: int) -> list[di
             interval = prof.interval
             rows.append({"dataset": dataset, "subset": result.subset, "design": result.design,
                          "param": space.names[index], "mle": _natural(space, index, prof.mle),
+                         "truth": None if truth is None else float(truth[index]),
                          "ci": [_natural(space, index, interval.lower),
                                 _natural(space, index, interval.upper)],
                          "class": interval.classification,
@@ -303,12 +385,12 @@ def save_studies(path, studies: dict, space, config: dict | None = None) -> None
     arrays, entries = {}, []
     for row, results in studies.items():
         for result in results:
-            key = f"{row}/{result.design}/{result.subset}"
+            key = f"{row}/{result.design}/{result.subset}/{result.fixed_at}"
             arrays[f"{key}/fit/theta"] = result.fit.theta
             arrays[f"{key}/fit/starts"] = result.fit.starts
             if result.problem is not None:
                 arrays[f"{key}/problem/data"] = result.problem.data
-                arrays[f"{key}/problem/weights"] = result.problem.weights
+                arrays[f"{key}/problem/whitening"] = result.problem.whitening
                 arrays[f"{key}/problem/theta_fixed"] = result.problem.theta_fixed
             profiles = {}
             for i, prof in result.profiles.items():
@@ -324,7 +406,8 @@ def save_studies(path, studies: dict, space, config: dict | None = None) -> None
                             "fit": {"nll": result.fit.nll, "success": result.fit.success,
                                     "status": result.fit.status, "rank": result.fit.rank},
                             "max_rank": result.max_rank, "fixed_at": result.fixed_at,
-                            "replaced": result.replaced, "profiles": profiles})
+                            "replaced": result.replaced, "errors": result.errors,
+                            "profiles": profiles})
     meta = {"model": space.model, "param_names": list(space.names), "results": entries,
             "config": config or {}}
     arrays["meta"] = np.array(json.dumps(meta))
@@ -351,7 +434,7 @@ def load_studies(path, emulators: EmulatorSet | None = None) -> dict:
     studies: dict[int, list[StudyResult]] = {}
     with np.load(path) as data:
         for entry in meta["results"]:
-            key = f"{entry['row']}/{entry['design']}/{entry['subset']}"
+            key = f"{entry['row']}/{entry['design']}/{entry['subset']}/{entry['fixed_at']}"
             fixed = tuple(names.index(n) for n in entry["fixed"])
             f = entry["fit"]
             fit = Fit(data[f"{key}/fit/theta"], float(f["nll"]), bool(f["success"]),
@@ -359,12 +442,13 @@ def load_studies(path, emulators: EmulatorSet | None = None) -> dict:
             problem = None
             if emulators is not None and f"{key}/problem/data" in data.files:
                 model = EmulatedDesign(emulators, design_outputs(entry["design"]))
-                problem = Problem(model, data[f"{key}/problem/data"], data[f"{key}/problem/weights"],
+                problem = Problem(model, data[f"{key}/problem/data"], data[f"{key}/problem/whitening"],
                                   np.setdiff1d(np.arange(len(names)), fixed),
                                   data[f"{key}/problem/theta_fixed"])
             result = StudyResult(entry["design"], entry["subset"], fixed, fit,
                                  max_rank=int(entry["max_rank"]), fixed_at=entry["fixed_at"],
-                                 replaced=int(entry["replaced"]), problem=problem)
+                                 replaced=int(entry["replaced"]), problem=problem,
+                                 errors=entry["errors"])
             for name, p in entry["profiles"].items():
                 i = names.index(name)
                 arrays = {a: data[f"{key}/{name}/{a}"] for a in _PROFILE_ARRAYS}
@@ -390,7 +474,7 @@ def check_studies(path, every: int = 5, tolerance: float = 0.01, workers: int = 
     """:func:`~hemolib.identifiability.check_profile` over every profile of a studies file.
 
     The emulators are fitted again as the file's ``config`` describes and the
-    problems rebuilt from the stored data and weights.
+    problems rebuilt from the stored data and whitening.
 
     Parameters
     ----------
@@ -440,7 +524,8 @@ def check_studies(path, every: int = 5, tolerance: float = 0.01, workers: int = 
             pool.shutdown()
     improved, jumps = [], []
     for (row, result, i, prof), check in zip(items, checks):
-        key = {"dataset": row, "design": result.design, "subset": result.subset, "param": names[i]}
+        key = {"dataset": row, "design": result.design, "subset": result.subset,
+               "fixed_at": result.fixed_at, "param": names[i]}
         for k, gain in zip(check.points, check.improvement):
             if gain > tolerance:
                 improved.append(key | {"value": float(prof.grid[k]), "nll": float(prof.nll[k]),
@@ -451,8 +536,8 @@ def check_studies(path, every: int = 5, tolerance: float = 0.01, workers: int = 
     return {"file": str(path), "every": every, "tolerance": tolerance, "profiles": len(items),
             "checked_points": int(sum(c.points.size for c in checks)),
             "largest": max((c.largest for c in checks), default=0.0), "improved": improved,
-            "profiles_improved": len({(d["dataset"], d["design"], d["subset"], d["param"])
-                                      for d in improved}),
+            "profiles_improved": len({(d["dataset"], d["design"], d["subset"], d["fixed_at"],
+                                       d["param"]) for d in improved}),
             "jumps": jumps}
 
 
@@ -465,7 +550,7 @@ def profile_datasets(emulators: EmulatorSet, test, rows: Sequence[int], workers:
     emulators : EmulatorSet
         Emulators of every output of the designs.
     test : Dataset
-        Test data set; its rows give the data and the true parameters (an extra start).
+        Test data set; its rows give the data and the true parameters.
     rows : sequence of int
         Rows to profile.
     workers : int
@@ -482,7 +567,7 @@ def profile_datasets(emulators: EmulatorSet, test, rows: Sequence[int], workers:
     pool = cf.ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
     try:
         return run_studies(emulators, {row: test_data(test, row) for row in rows},
-                           true_thetas={row: space.to_theta(test.params[row]) for row in rows},
+                           truths={row: space.to_theta(test.params[row]) for row in rows},
                            executor=pool, **options)
     finally:
         if pool is not None:
