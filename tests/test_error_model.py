@@ -198,7 +198,7 @@ def test_every_choice_of_fixed_values_is_saved_and_loaded(held_study, exact_emul
 def test_fixed_at_truth_needs_the_truth(exact_emulators):
     space, ems = exact_emulators
     data = {q: v[0] for q, v in ems.predict(space.sample(1, seed=3), OUTPUTS).items()}
-    with pytest.raises(IdentifiabilityError, match="needs the true parameters"):
+    with pytest.raises(IdentifiabilityError, match="need the true parameters"):
         run_study(ems, data, designs=("D1",), subsets={"b": ("k1",)}, fixed_at="truth",
                   n_starts=1, progress=False)
     with pytest.raises(IdentifiabilityError, match="fixed_at must be"):

@@ -30,6 +30,7 @@ import scipy.linalg
 
 from ..emulator import EmulatorSet, training_mask
 from ..errors import IdentifiabilityError
+from .likelihood import design_outputs
 
 NOISE_KINDS = ("study", "absolute", "relative")
 
@@ -287,8 +288,6 @@ def design_errors(emulators: EmulatorSet, validation, designs: Sequence[str],
                   samples: slice | None = None) -> ErrorModel:
     """The error model of several designs: ``measurement`` plus the emulators' held-out
     covariance of each design's quantities (:func:`held_out_covariance`)."""
-    from .likelihood import design_outputs
-
     return ErrorModel(measurement, tuple(held_out_covariance(emulators, validation,
                                                              design_outputs(d), samples)
                                          for d in designs))

@@ -24,8 +24,10 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import brentq
 
+from ..datasets import parse_qoi
 from ..errors import HemolibError, IdentifiabilityError
 from ..parameters import parameter_space
+from ..simulator import preset, simulate
 from .profiles import THRESHOLD, Interval, interval_on_points
 
 PDE_CYCLE_TOLERANCE = 1e-9
@@ -52,8 +54,6 @@ class SimulatedDesign:
 
     def __init__(self, model: str, outputs: Sequence[str], settings=None, inflow=None,
                  step: float = 1e-3) -> None:
-        from ..simulator.settings import preset
-
         self.model = model
         self.space = parameter_space(model)
         self.dim = self.space.dim
@@ -75,9 +75,6 @@ class SimulatedDesign:
         HemolibError
             When the simulation fails (e.g. no periodic state).
         """
-        from .. import simulate
-        from ..datasets import parse_qoi
-
         theta = np.clip(np.asarray(theta, dtype=float), self.lower, self.upper)
         key = theta.tobytes()
         if key not in self._cache:

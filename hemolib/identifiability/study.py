@@ -112,32 +112,32 @@ def _problem_task(args) -> tuple[Fit, ProblemProfiles]:
         return fit, profile_problem(problem, fit, None, options, max_replacements=0)
 
 
-def _held_values(choice, key, full_fit: Fit, truths, space) -> tuple[np.ndarray, str]:
-    """theta' holding a reduced subset's fixed parameters, and the name of the choice."""
+def _held_values(choice, key, full_fit: Fit, truths, space) -> np.ndarray:
+    """theta' holding a reduced subset's fixed parameters as ``choice`` says."""
     if isinstance(choice, Mapping):
         theta = full_fit.theta.copy()
         natural = space.from_theta(theta)
-        for name, value in choice.items():
-            natural[space.index(name)] = value
-        given = space.to_theta(natural)
-        for name in choice:
-            theta[space.index(name)] = given[space.index(name)]
-        return theta, "given"
-    if choice == "full fit":
-        return full_fit.theta, "full fit"
-    if choice == "truth":
-        if truths is None:
-            raise IdentifiabilityError("fixed_at='truth' needs the true parameters (truths)")
-        return np.asarray(truths[key], dtype=float), "truth"
-    raise IdentifiabilityError(f"fixed_at must be one of {FIXED_AT} or {{parameter: value}}, "
-                               f"got {choice!r}")
+        index = [space.index(name) for name in choice]
+        natural[index] = list(choice.values())
+        theta[index] = space.to_theta(natural)[index]
+        return theta
+    return full_fit.theta if choice == "full fit" else np.asarray(truths[key], dtype=float)
+
+
+def _choice_name(choice) -> str:
+    """The name a choice of fixed values is recorded under (checked)."""
+    if isinstance(choice, Mapping):
+        return "given"
+    if choice not in FIXED_AT:
+        raise IdentifiabilityError(f"fixed_at must be one of {FIXED_AT} or {{parameter: value}}, "
+                                   f"got {choice!r}")
+    return choice
 
 
 def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] = ("D1", "D2", "D3"),
                 subsets: dict | None = None, *, errors: ErrorModel = STUDY_ERRORS,
                 truths: dict | None = None, start_at_truth: bool = False,
-                fixed_at="full fit", models: dict | None = None,
-                options: ProfileOptions = ProfileOptions(), n_starts: int = 10, seed: int = 0,
+                fixed_at="full fit", options: ProfileOptions = ProfileOptions(), n_starts: int = 10, seed: int = 0,
                 executor=None, progress: bool = True) -> dict:
     """Profile likelihoods of several data sets for several designs and parameter subsets.
 
@@ -171,9 +171,6 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
         What reduced subsets hold their fixed parameters at: the design's full
         fit (the study), the true values, or {parameter: natural value}; a
         tuple profiles each reduced subset once per choice.
-    models : dict, optional
-        {(key, design): model} replacing the global emulated design (e.g. a
-        refined one).
     options : ProfileOptions
         Range, grid, repair and check settings of the profiles.
     n_starts : int
@@ -199,13 +196,14 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
     fixed_of = {name: tuple(space.index(n) for n in names) for name, names in subsets.items()}
     free_of = {name: np.setdiff1d(np.arange(space.dim), fixed) for name, fixed in fixed_of.items()}
     choices = tuple(fixed_at) if isinstance(fixed_at, (tuple, list)) else (fixed_at,)
-    if start_at_truth and truths is None:
-        raise IdentifiabilityError("start_at_truth needs the true parameters (truths)")
+    names = [_choice_name(choice) for choice in choices]  # checked before any fit
+    if (start_at_truth or "truth" in names) and truths is None:
+        raise IdentifiabilityError("start_at_truth and fixed_at='truth' need the true parameters "
+                                   "(truths)")
     bases, fits, replaced = {}, {}, {}
     for key, data in datasets.items():
         for design in designs:
-            model = (models or {}).get((key, design)) or EmulatedDesign(emulators,
-                                                                        design_outputs(design))
+            model = EmulatedDesign(emulators, design_outputs(design))
             blocks = [np.asarray(data[q], dtype=float) for q in model.outputs]
             bases[key, design] = base = make_problem(
                 model, np.concatenate(blocks), model.block_sizes,
@@ -233,7 +231,7 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
             if (key, design) not in pending or (not on_fit and not first):
                 continue
             fit = fits[key, design] if on_fit else None
-            theta, _ = _held_values(choice, key, fits[key, design], truths, space)
+            theta = _held_values(choice, key, fits[key, design], truths, space)
             extra = (truths[key],) if start_at_truth and fit is None else ()
             tasks.append((problem_key, (bases[key, design].with_free(free_of[name], theta), fit,
                                         options, n_starts, seed, extra)))
@@ -272,10 +270,6 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
             result.profiles[i] = replace(prof, mle_replaced=times > 0)
         studies[key].append(result)
     return studies
-
-
-def _choice_name(choice) -> str:
-    return "given" if isinstance(choice, Mapping) else str(choice)
 
 
 def run_study(emulators: EmulatorSet, data: dict, designs: Sequence[str] = ("D1", "D2", "D3"),
