@@ -324,16 +324,38 @@ def fit_emulators(dataset: Dataset, outputs: Sequence[str] = DEFAULT_OUTPUTS,
     if unknown:
         raise DatasetError(f"unknown outputs {unknown}; choose from {ALL_OUTPUTS}")
     mask = training_mask(dataset, training_filter)
-    space = dataset.space
-    params = dataset.params[mask]
-    psi = _basis(space.dim, degree).evaluate(space.to_unit(params))
-    solver = LeastSquares(psi)
-    emulators = {}
+    series = {}
     for qoi in outputs:
         quantity, vessel = parse_qoi(qoi)
-        series = getattr(dataset, quantity)[mask, vessel]
-        emulators[qoi] = PCAPCE(space, n_components, degree)._fit_basis(psi, series, solver)
-    return EmulatorSet(space, emulators, int(mask.sum()), training_filter)
+        series[qoi] = getattr(dataset, quantity)[mask, vessel]
+    return fit_emulator_set(dataset.space, dataset.params[mask], series, n_components, degree,
+                            training_filter)
+
+
+def fit_emulator_set(space: ParameterSpace, params: np.ndarray, series: Mapping[str, np.ndarray],
+                     n_components: int = 5, degree: int = 5,
+                     training_filter: str | None = None) -> EmulatorSet:
+    """One :class:`PCAPCE` per series, sharing one least-squares factorisation.
+
+    Parameters
+    ----------
+    space : ParameterSpace
+        The parameter space (its bounds define the Legendre box; a local
+        emulator uses a box of its own).
+    params : numpy.ndarray
+        (N, P) training parameters in natural units.
+    series : mapping
+        {qoi: (N, T) training series}.
+    n_components, degree : int
+        Passed to :class:`PCAPCE`.
+    training_filter : {"default", None}
+        The filter the samples passed (recorded in the set).
+    """
+    psi = _basis(space.dim, degree).evaluate(space.to_unit(params))
+    solver = LeastSquares(psi)
+    emulators = {qoi: PCAPCE(space, n_components, degree)._fit_basis(psi, np.asarray(y, float), solver)
+                 for qoi, y in series.items()}
+    return EmulatorSet(space, emulators, int(np.asarray(params).shape[0]), training_filter)
 
 
 def emulator_config(train_path, outputs: Sequence[str] = DEFAULT_OUTPUTS,

@@ -22,10 +22,11 @@ QUICK: dict[str, dict] = {
     "01_emulator_accuracy": {"n_train": 600, "degree": 3, "n_test": 40},
     "02_sensitivity": {"n_train": 600, "degree": 3},
     "03_windkessel_profiles": {"n_train": 600, "degree": 3, "n_datasets": 1, "n_points": 11,
-                               "n_probes": 1, "max_rounds": 2, "check_every": 5, "n_starts": 2},
+                               "n_probes": 1, "max_rounds": 2, "check_every": 5, "n_starts": 2,
+                               "refine_runs": 80, "refine_rounds": 1},
     "04_structured_tree_profiles": {"n_train": 600, "degree": 3, "n_datasets": 1, "n_points": 11,
                                     "n_probes": 1, "max_rounds": 2, "check_every": 5,
-                                    "n_starts": 2},
+                                    "n_starts": 2, "refine_runs": 80, "refine_rounds": 1},
     "05_simulator_check": {"stride": 5, "pde_points": 5, "n_train": 600, "degree": 3, "n_points": 11,
                            "n_starts": 2},
 }

@@ -194,13 +194,25 @@ def _natural(space, index: int, values):
     return np.exp(values) if space.log_scaled[index] else values
 
 
+def _global_part(result, prof):
+    """(G,) profile points of a refined design where the local emulators' weight is below 1
+    (all False for designs without local emulators)."""
+    import numpy as np
+
+    region = getattr(getattr(result.problem, "model", None), "region", None)
+    if region is None:
+        return np.zeros(prof.grid.size, bool)
+    return region.weight(np.nan_to_num(prof.theta)) < 1
+
+
 def plot_profiles(results, space, title: str = "", truth=None):
     """Profile likelihoods (-LL minus its minimum) of each free parameter, one colour per design.
 
     Dotted verticals mark each design's MLE, the dashed line the 95 % threshold,
     a grey vertical the true value (synthetic data); hollow circles are points
     where the emulators were not trained (outside the training filter), crosses
-    failed fits.
+    failed fits, and small squares points of a refined design outside its
+    local region, where the global emulator takes part (the junction).
 
     Parameters
     ----------
@@ -236,6 +248,8 @@ def plot_profiles(results, space, title: str = "", truth=None):
             ax.plot(x[flagged], np.minimum(y[flagged], ceiling), "o", mfc="none", mec=colour, ms=4)
             failed = ~np.isfinite(prof.nll)
             ax.plot(x[failed], np.full(failed.sum(), ceiling * 0.95), "x", color=colour, ms=4)
+            global_part = _global_part(r, prof) & np.isfinite(y)
+            ax.plot(x[global_part], np.minimum(y[global_part], ceiling), "s", color=colour, ms=2.5)
         if truth is not None:
             ax.axvline(truth[i], color="0.35", lw=1.2, zorder=0)
         ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--")
@@ -251,6 +265,9 @@ def plot_profiles(results, space, title: str = "", truth=None):
                 Line2D([], [], color="k", ls="--", lw=0.8, label="95 % threshold")]
     if truth is not None:
         handles.append(Line2D([], [], color="0.35", lw=1.2, label="true value"))
+    if any(_global_part(r, p).any() for r in results for p in r.profiles.values()):
+        handles.append(Line2D([], [], marker="s", color="k", ms=2.5, ls="none",
+                              label="outside the local region"))
     if any(p.outside.any() for r in results for p in r.profiles.values()):
         handles.append(Line2D([], [], marker="o", mfc="none", mec="k", ls="none",
                               label="outside training region"))
@@ -304,9 +321,10 @@ def plot_profile_predictions(result, design_model, data, index: int, space, outp
 
 
 def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = "",
-                         pde: dict | None = None):
+                         pde: dict | None = None, global_emulator: dict | None = None):
     """Emulator (red) profiles, the simulator along their paths (cyan) and, given, the PDE's own
-    profiles (black), per design (rows) and parameter (columns).
+    profiles (black) and the global emulators' profiles of refined designs (dashed red), per
+    design (rows) and parameter (columns).
 
     Parameters
     ----------
@@ -314,7 +332,12 @@ def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""
         {design: {parameter index: Profile}}.
     pde : dict, optional
         {design: {parameter index: PDEProfile}}.
+    global_emulator : dict, optional
+        {design: {parameter index: Profile}} before refinement; drawn where they differ
+        from ``emulator``'s.
     """
+    import numpy as np
+
     from .identifiability import THRESHOLD
 
     designs = list(simulator)
@@ -331,6 +354,12 @@ def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""
                 prof = profiles[design][i]
                 ax.plot(_natural(space, i, prof.grid), prof.nll - prof.nll_min, color=colour,
                         label=label, marker=marker, ms=3, lw=1.2)
+            before = (global_emulator or {}).get(design, {}).get(i)
+            after = emulator[design][i]
+            if before is not None and not (np.array_equal(before.grid, after.grid)
+                                           and np.array_equal(before.nll, after.nll, equal_nan=True)):
+                ax.plot(_natural(space, i, before.grid), before.nll - before.nll_min,
+                        color="tab:red", ls="--", lw=0.9, label="global emulator")
             ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--", label="95 % threshold")
             ax.set_ylim(-0.2, 4 * THRESHOLD)
             format_parameter_axis(ax, space, i)
@@ -338,7 +367,11 @@ def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""
                 ax.set_xlabel("")
             if col == 0:
                 ax.set_ylabel(f"{design}: -LL - min")
-    axes[0, 0].legend(fontsize="x-small")
+    labelled = {}
+    for ax in axes.flat:  # every curve drawn anywhere, once
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            labelled.setdefault(label, handle)
+    axes[0, 0].legend(labelled.values(), labelled.keys(), fontsize="x-small")
     fig.suptitle(title)
     fig.tight_layout()
     return fig

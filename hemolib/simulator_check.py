@@ -103,7 +103,7 @@ def ensemble_simulator(model: str, store_root: str | Path, workers: int | None =
 
 
 def compare(emulator: dict, simulator: dict, space, pde: dict | None = None,
-            end_tolerance: float = 0.1) -> dict:
+            end_tolerance: float = 0.1, global_emulator: dict | None = None) -> dict:
     """Intervals, classes and profile differences of emulator, simulator and PDE profiles.
 
     Parameters
@@ -116,6 +116,9 @@ def compare(emulator: dict, simulator: dict, space, pde: dict | None = None,
     end_tolerance : float
         A closed emulator end agrees with the PDE's when within this fraction of
         the PDE interval's width.
+    global_emulator : dict, optional
+        {design: {index: Profile}} of the global emulators, when ``emulator``
+        holds refined ones (:mod:`~hemolib.identifiability.refinement`).
 
     Returns
     -------
@@ -124,7 +127,9 @@ def compare(emulator: dict, simulator: dict, space, pde: dict | None = None,
         "simulator_class", "agree", "max_abs_diff_dnll"}}}, intervals in natural
         units; with ``pde`` also "pde_ci", "pde_class", "agree_pde" (emulator
         and PDE classes) and "ends_within" (per end: whether both are closed
-        and within ``end_tolerance``; None where either is open).
+        and within ``end_tolerance``; None where either is open); with
+        ``global_emulator`` also "global_ci" and "global_class" (and
+        "agree_pde_global" with ``pde``).
     """
     out = {}
     for design, profiles in simulator.items():
@@ -158,5 +163,11 @@ def compare(emulator: dict, simulator: dict, space, pde: dict | None = None,
                               "pde_class": p_int.classification,
                               "agree_pde": e_int.classification == p_int.classification,
                               "ends_within": ends})
+            if global_emulator is not None:
+                g_int = global_emulator[design][index].interval
+                entry.update({"global_ci": [natural(g_int.lower), natural(g_int.upper)],
+                              "global_class": g_int.classification})
+                if pde is not None:
+                    entry["agree_pde_global"] = g_int.classification == entry["pde_class"]
             out[design][space.names[index]] = entry
     return out

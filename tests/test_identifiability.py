@@ -340,6 +340,25 @@ def test_design_model_matches_emulators(emulated):
     assert not design.outside_training(space.to_theta(x)).any()  # no filter was applied
 
 
+def test_problem_residuals_by_the_compiled_kernel_match_the_model(emulated):
+    """Problem.residuals and .jacobian (compiled kernels) equal W (y - M) and -W dM/dtheta'
+    computed from the model's own evaluate, for a dense whitening and some fixed parameters."""
+    space, ems = emulated
+    design = EmulatedDesign(ems, ("P1", "Q2", "Q3"))
+    rng = np.random.default_rng(4)
+    theta = space.to_theta(space.sample(1, seed=9)[0])
+    data = design.values(theta) + rng.normal(size=96)
+    whitening = np.tril(rng.normal(size=(96, 96))) * 0.1 + np.eye(96)
+    problem = make_problem(design, data, design.block_sizes, fixed=[1, 4], theta_fixed=theta,
+                           whitening=whitening)
+    x = theta[problem.free] + 0.01
+    values, jac = design.evaluate(problem.full(x))
+    np.testing.assert_allclose(problem.residuals(x), whitening @ (data - values), rtol=1e-10,
+                               atol=1e-10)
+    np.testing.assert_allclose(problem.jacobian(x), -whitening @ jac[:, problem.free], rtol=1e-10,
+                               atol=1e-10)
+
+
 def test_compiled_fit_matches_scipy(emulated):
     """The compiled Levenberg-Marquardt of emulated designs and scipy's least_squares reach
     the same optimum from the same nearby start."""

@@ -16,6 +16,9 @@
   check (:func:`check_profile`);
 * :mod:`~hemolib.identifiability.study`: every design and subset of a data set
   (:func:`run_study`), summaries and files;
+* :mod:`~hemolib.identifiability.refinement`: local emulators fitted to new
+  simulations around each fit (:func:`refine_studies`), blended with the global
+  ones (:class:`BlendedDesign`; built by :mod:`~hemolib.identifiability.local`);
 * :mod:`~hemolib.identifiability.simulated`: PDE profiles, the simulator itself
   as the model (:func:`pde_profiles`).
 
@@ -25,29 +28,33 @@ practically non-identifiable with one, non-identifiable with none.
 """
 
 from .likelihood import DESIGNS, Problem, block_weights, design_outputs, make_problem
-from .models import EmulatedDesign
+from .local import LocalEmulator, fit_local
+from .models import BlendedDesign, EmulatedDesign, Region
 from .noise import (STUDY_ERRORS, EmulatorCovariance, ErrorModel, MeasurementNoise,
                     design_errors, emulator_residuals, factor_covariance, held_out_covariance,
-                    mahalanobis_per_dof)
+                    mahalanobis_per_dof, residual_covariance)
 from .optimize import LM_CONVERGED, LM_MAX_ITERATIONS, Fit, fit_mle, jacobian_rank, refine
 from .profiles import (CLASSES, RANGES, THRESHOLD, Interval, ProblemProfiles, Profile,
                        ProfileOptions, interval_from_path, profile, profile_problem, profile_range,
                        restrict_profile)
 from .quality import ProfileCheck, check_profile, find_jumps
+from .refinement import Refinement, refine_studies, region_around
 from .simulated import PDEProfile, SimulatedDesign, pde_profile, pde_profiles
-from .study import (SUBSETS, StudyResult, check_studies, default_datasets, load_studies, profile_datasets,
-                    rank_warning, read_meta, run_studies, run_study, save_studies, study_window,
-                    summary_rows, test_data, warn_rank)
+from .study import (SUBSETS, StudyResult, check_studies, default_datasets, load_local, load_studies,
+                    profile_datasets, rank_warning, read_meta, run_studies, run_study,
+                    save_studies, study_window, summary_rows, test_data, warn_rank)
 
 __all__ = [
-    "CLASSES", "DESIGNS", "EmulatedDesign", "EmulatorCovariance", "ErrorModel", "Fit", "Interval",
-    "LM_CONVERGED", "LM_MAX_ITERATIONS", "MeasurementNoise", "PDEProfile", "Problem",
-    "ProblemProfiles", "Profile", "ProfileCheck", "ProfileOptions", "RANGES", "STUDY_ERRORS",
-    "SUBSETS", "SimulatedDesign", "StudyResult", "THRESHOLD", "block_weights", "check_profile",
-    "check_studies", "default_datasets", "design_errors", "design_outputs", "emulator_residuals",
-    "factor_covariance", "find_jumps", "fit_mle", "held_out_covariance", "interval_from_path",
-    "jacobian_rank", "load_studies", "mahalanobis_per_dof", "make_problem", "pde_profile",
+    "BlendedDesign", "CLASSES", "DESIGNS", "EmulatedDesign", "EmulatorCovariance", "ErrorModel",
+    "Fit", "Interval", "LM_CONVERGED", "LM_MAX_ITERATIONS", "LocalEmulator", "MeasurementNoise",
+    "PDEProfile", "Problem", "ProblemProfiles", "Profile", "ProfileCheck", "ProfileOptions",
+    "RANGES", "Refinement", "Region", "STUDY_ERRORS", "SUBSETS", "SimulatedDesign", "StudyResult",
+    "THRESHOLD", "block_weights", "check_profile", "check_studies", "default_datasets",
+    "design_errors", "design_outputs", "emulator_residuals", "factor_covariance", "find_jumps",
+    "fit_local", "fit_mle", "held_out_covariance", "interval_from_path", "jacobian_rank",
+    "load_local", "load_studies", "mahalanobis_per_dof", "make_problem", "pde_profile",
     "pde_profiles", "profile", "profile_datasets", "profile_problem", "profile_range",
-    "rank_warning", "read_meta", "refine", "restrict_profile", "run_studies", "run_study",
-    "save_studies", "study_window", "summary_rows", "test_data", "warn_rank",
+    "rank_warning", "read_meta", "refine", "refine_studies", "region_around",
+    "residual_covariance", "restrict_profile", "run_studies", "run_study", "save_studies",
+    "study_window", "summary_rows", "test_data", "warn_rank",
 ]

@@ -84,12 +84,19 @@ class Problem:
         return last["values"], last.get("jac")
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        """(n,) whitened residuals W (y - M) at the free values ``x``."""
+        """(n,) whitened residuals W (y - M) at the free values ``x`` (by the compiled kernel
+        where the model has one)."""
+        if hasattr(self.model, "kernel"):
+            residuals, _, wdata, args = self.kernel()
+            return residuals(self.full(np.asarray(x, dtype=float)), wdata, args)
         values, _ = self._evaluate(x, with_jacobian=False)
         return self.whitening @ (self.data - values)
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """(n, n_free) Jacobian of :meth:`residuals`."""
+        if hasattr(self.model, "kernel"):
+            _, jacobian, wdata, args = self.kernel()
+            return jacobian(self.full(np.asarray(x, dtype=float)), self.free, wdata, args)[1]
         _, jac = self._evaluate(x, with_jacobian=True)
         return -(self.whitening @ jac[:, self.free])
 

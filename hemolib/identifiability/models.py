@@ -6,10 +6,14 @@ emulated models offer ``values_many`` (a batch) and ``kernel(whitening)``:
 compiled residual functions and their arguments, so that the compiled
 optimiser of :mod:`~hemolib.identifiability.optimize` runs without Python in
 its loop. Residuals are r = W (y - M(theta)) for a whitening matrix W.
+:class:`BlendedDesign` joins a local emulator, valid in a :class:`Region`,
+to the global one.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -138,3 +142,200 @@ def _expansion_jacobian(theta, free, wdata, args):
     """Residuals and their Jacobian (n, free) for one expansion."""
     model, jac = _expansion_model(theta, free, args)
     return wdata - model, -jac
+
+
+@dataclass(frozen=True)
+class Region:
+    """A box in theta' where a local emulator replaces the global one, with a smooth ramp.
+
+    The weight of the local emulator is w(theta') = prod_d s_d(theta'_d): 1 inside
+    the box less a ramp of ``ramp`` x the parameter's range at each side that
+    lies inside the parameter bounds, falling to 0 at the box's edge along a C1
+    smoothstep, and 0 outside. Sides on a parameter bound have no ramp (the
+    bound is the end of the parameter's range).
+
+    Attributes
+    ----------
+    lower, upper : numpy.ndarray
+        (P,) the box in theta'.
+    bounds : numpy.ndarray
+        (P, 2) the parameters' theta' bounds (the global emulators' box).
+    ramp : float
+        Width of the ramps as a fraction of each parameter's range.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    bounds: np.ndarray
+    ramp: float = 0.1
+
+    def __post_init__(self) -> None:
+        lower, upper = np.asarray(self.lower, float), np.asarray(self.upper, float)
+        bounds = np.asarray(self.bounds, float)
+        if not (np.all(bounds[:, 0] <= lower) and np.all(lower < upper)
+                and np.all(upper <= bounds[:, 1])):
+            raise HemolibError("a region must be a non-empty box inside the parameter bounds")
+        if not 0 < self.ramp:
+            raise HemolibError(f"ramp = {self.ramp} must be positive")
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+        object.__setattr__(self, "bounds", bounds)
+
+    @property
+    def arrays(self) -> tuple:
+        """(lower, upper, ramp widths, ramped lower sides, ramped upper sides) of the kernels."""
+        span = self.bounds[:, 1] - self.bounds[:, 0]
+        ramp_lower = self.lower > self.bounds[:, 0] + 1e-12 * span
+        ramp_upper = self.upper < self.bounds[:, 1] - 1e-12 * span
+        sides = np.maximum(ramp_lower.astype(int) + ramp_upper, 1)  # ramps never overlap
+        width = np.minimum(self.ramp * span, (self.upper - self.lower) / sides)
+        return self.lower, self.upper, width, ramp_lower, ramp_upper
+
+    def weight(self, thetas: np.ndarray) -> np.ndarray:
+        """(N,) weight of the local emulator at theta' rows (N, P)."""
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        return np.array([_blend_weight(t, *self.arrays)[0] for t in thetas])
+
+    def space(self, space):
+        """The ParameterSpace of the box (natural-unit bounds), for sampling and local fits."""
+        natural = space.from_theta(np.column_stack([self.lower, self.upper]).T)
+        return dataclasses.replace(space, lower=tuple(natural[0]), upper=tuple(natural[1]))
+
+    def fraction(self) -> np.ndarray:
+        """(P,) the box's width as a fraction of each parameter's range."""
+        return (self.upper - self.lower) / (self.bounds[:, 1] - self.bounds[:, 0])
+
+
+class BlendedDesign:
+    """A design emulated by a local emulator inside a region and the global one outside.
+
+    M(theta') = (1 - w) M_global + w M_local with the region's smooth weight w
+    (:class:`Region`), so that a profile leaving the region continues on the
+    global emulator without a jump.
+
+    Parameters
+    ----------
+    global_design, local_design : EmulatedDesign
+        The design's global and local emulated models (the same outputs).
+    region : Region
+        Where the local one holds.
+    """
+
+    def __init__(self, global_design: EmulatedDesign, local_design: EmulatedDesign,
+                 region: Region) -> None:
+        if global_design.outputs != local_design.outputs:
+            raise HemolibError(f"the local emulators cover {local_design.outputs}, the design "
+                               f"{global_design.outputs}")
+        self.global_design, self.local_design, self.region = global_design, local_design, region
+        for name in ("outputs", "space", "dim", "lower", "upper", "block_sizes", "n_components"):
+            setattr(self, name, getattr(global_design, name))
+        self._blend = region.arrays
+
+    def evaluate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Series (n,) and Jacobian (n, P) with respect to theta' at one point."""
+        w, grad = _blend_weight(np.asarray(theta, dtype=float), *self._blend)
+        if w == 1.0:
+            return self.local_design.evaluate(theta)
+        values, jac = self.global_design.evaluate(theta)
+        if w == 0.0:
+            return values, jac
+        local, local_jac = self.local_design.evaluate(theta)
+        return ((1 - w) * values + w * local,
+                (1 - w) * jac + w * local_jac + np.outer(local - values, grad))
+
+    def values(self, theta: np.ndarray) -> np.ndarray:
+        """Series (n,) at one point."""
+        return self.values_many(np.atleast_2d(theta))[0]
+
+    def values_many(self, thetas: np.ndarray) -> np.ndarray:
+        """Series (N, n) at several points theta' (N, P)."""
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        w = self.region.weight(thetas)
+        values = np.zeros((thetas.shape[0], sum(self.block_sizes)))
+        outside, inside = w < 1, w > 0  # each emulator only where its weight is positive
+        if outside.any():
+            values[outside] = (1 - w[outside, None]) * self.global_design.values_many(thetas[outside])
+        if inside.any():
+            values[inside] += w[inside, None] * self.local_design.values_many(thetas[inside])
+        return values
+
+    def kernel(self, whitening: np.ndarray) -> tuple:
+        """(residuals, residuals_and_jacobian, arguments) for the compiled optimiser."""
+        return _blended_residuals, _blended_jacobian, (
+            self.global_design.kernel_args(whitening), self.local_design.kernel_args(whitening),
+            self._blend)
+
+    def outside_training(self, thetas: np.ndarray) -> np.ndarray:
+        """(n,) whether the global emulators were trained without samples like these."""
+        return self.global_design.outside_training(thetas)
+
+
+@njit(cache=True)
+def _smoothstep(t):
+    """s(t) = 3t^2 - 2t^3 on [0, 1], 0 below, 1 above, and its derivative."""
+    if t <= 0.0:
+        return 0.0, 0.0
+    if t >= 1.0:
+        return 1.0, 0.0
+    return t * t * (3.0 - 2.0 * t), 6.0 * t * (1.0 - t)
+
+
+@njit(cache=True)
+def _blend_weight(theta, lower, upper, width, ramp_lower, ramp_upper):
+    """The weight of :class:`Region` at theta' and its gradient (P,)."""
+    p = theta.size
+    factor = np.ones(p)
+    slope = np.zeros(p)
+    for d in range(p):
+        a, da, b, db = 1.0, 0.0, 1.0, 0.0
+        if ramp_lower[d]:
+            a, da = _smoothstep((theta[d] - lower[d]) / width[d])
+            da /= width[d]
+        elif theta[d] < lower[d]:
+            a = 0.0
+        if ramp_upper[d]:
+            b, db = _smoothstep((upper[d] - theta[d]) / width[d])
+            db = -db / width[d]
+        elif theta[d] > upper[d]:
+            b = 0.0
+        factor[d] = a * b
+        slope[d] = da * b + a * db
+    grad = np.empty(p)
+    for d in range(p):
+        g = slope[d]
+        for e in range(p):
+            if e != d:
+                g *= factor[e]
+        grad[d] = g
+    return np.prod(factor), grad
+
+
+@njit(cache=True, error_model="numpy")
+def _blended_residuals(theta, wdata, args):
+    """r = (1 - w) r_global + w r_local (see :class:`BlendedDesign`)."""
+    global_args, local_args, (lower, upper, width, ramp_lower, ramp_upper) = args
+    w, _ = _blend_weight(theta, lower, upper, width, ramp_lower, ramp_upper)
+    if w == 1.0:
+        return _expansion_residuals(theta, wdata, local_args)
+    residuals = _expansion_residuals(theta, wdata, global_args)
+    if w == 0.0:
+        return residuals
+    return (1.0 - w) * residuals + w * _expansion_residuals(theta, wdata, local_args)
+
+
+@njit(cache=True, error_model="numpy")
+def _blended_jacobian(theta, free, wdata, args):
+    """Residuals and their Jacobian (n, free) of :class:`BlendedDesign`."""
+    global_args, local_args, (lower, upper, width, ramp_lower, ramp_upper) = args
+    w, grad = _blend_weight(theta, lower, upper, width, ramp_lower, ramp_upper)
+    if w == 1.0:  # inside the ramps: the weight is flat
+        return _expansion_jacobian(theta, free, wdata, local_args)
+    residuals, jac = _expansion_jacobian(theta, free, wdata, global_args)
+    if w == 0.0:
+        return residuals, jac
+    local, local_jac = _expansion_jacobian(theta, free, wdata, local_args)
+    out = (1.0 - w) * jac + w * local_jac
+    diff = local - residuals
+    for j in range(free.size):
+        out[:, j] += diff * grad[free[j]]
+    return (1.0 - w) * residuals + w * local, out

@@ -195,7 +195,19 @@ def held_out_covariance(emulators: EmulatorSet, dataset, outputs: Sequence[str] 
     """
     outputs = tuple(outputs or emulators)
     subset = dataset if samples is None else dataset.subset(np.arange(len(dataset))[samples])
-    residuals = emulator_residuals(emulators, subset, outputs)
+    sizes = tuple(dataset.series(q).shape[1] for q in outputs)
+    return residual_covariance(
+        emulator_residuals(emulators, subset, outputs), outputs, sizes, n_factors, folds, seed,
+        {"method": "held-out simulations", "data_sha256": dataset.manifest.get("sha256"),
+         "selection": None if samples is None else [samples.start, samples.stop]})
+
+
+def residual_covariance(residuals: np.ndarray, outputs: Sequence[str], sizes: Sequence[int],
+                        n_factors: int | None = None, folds: int = 5, seed: int = 0,
+                        provenance: dict | None = None) -> EmulatorCovariance:
+    """The :class:`EmulatorCovariance` of held-out residual rows (N, n) of ``outputs``: the
+    calibrated factor model of :func:`held_out_covariance`, whose ``provenance`` it extends
+    (``method``, ``samples``, ``n_factors``, ``scale``)."""
     n = residuals.shape[0]
     if n < 10:
         raise IdentifiabilityError(f"{n} held-out samples cannot estimate an emulator "
@@ -206,14 +218,12 @@ def held_out_covariance(emulators: EmulatorSet, dataset, outputs: Sequence[str] 
         mahalanobis_per_dof(factor_covariance(residuals[fold != f], n_factors),
                             residuals[fold == f]) for f in range(folds)])
     scale = float(np.mean(norms))
-    matrix = scale * factor_covariance(residuals, n_factors)
-    sizes = tuple(dataset.series(q).shape[1] for q in outputs)
-    provenance = {"method": f"held-out simulations, principal factors ({n_factors}) plus "
-                            f"diagonal, scale by {folds}-fold cross-validation",
-                  "data_sha256": dataset.manifest.get("sha256"), "samples": int(n),
-                  "selection": None if samples is None else [samples.start, samples.stop],
-                  "n_factors": n_factors, "scale": scale}
-    return EmulatorCovariance(outputs, sizes, matrix, provenance)
+    provenance = dict(provenance or {})
+    provenance["method"] = (f"{provenance.get('method', 'held-out residuals')}, principal factors "
+                            f"({n_factors}) plus diagonal, scale by {folds}-fold cross-validation")
+    provenance.update(samples=int(n), n_factors=n_factors, scale=scale)
+    return EmulatorCovariance(tuple(outputs), tuple(sizes),
+                              scale * factor_covariance(residuals, n_factors), provenance)
 
 
 def mahalanobis_per_dof(covariance: np.ndarray, residuals: np.ndarray) -> np.ndarray:

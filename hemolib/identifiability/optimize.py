@@ -51,11 +51,11 @@ def _least_squares(problem: Problem, x0: np.ndarray, max_nfev: int, tol: float =
                          gtol=tol)
 
 
-def least_squares_fit(problem: Problem, x0: np.ndarray, max_nfev: int = 200
+def least_squares_fit(problem: Problem, x0: np.ndarray, max_nfev: int = 200, tol: float = 1e-10
                       ) -> tuple[np.ndarray, float]:
     """One bounded trust-region fit (scipy ``least_squares``, analytic Jacobian) from ``x0``:
-    the free parameters at the optimum and -LL there."""
-    result = _least_squares(problem, x0, max_nfev)
+    the free parameters at the optimum and -LL there (``tol``: its x, f and g tolerances)."""
+    result = _least_squares(problem, x0, max_nfev, tol)
     return result.x, float(result.cost)
 
 
@@ -150,8 +150,9 @@ def refine(problem: Problem, x0: np.ndarray, max_iterations: int = 100, tol: flo
     lower the cost, stopping when the linearised model predicts a decrease of
     -LL below ``tol`` x (1 + -LL). Where it reaches ``max_iterations`` (an
     ill-conditioned start, typically far from the data), scipy's trust-region
-    reflective ``least_squares`` runs from the same start and the better result
-    is kept. For other models, that trust-region method alone (tolerances 1e-12).
+    reflective ``least_squares`` runs from the same start to a loose tolerance,
+    the compiled fit converges from there, and the better result is kept. For
+    other models, that trust-region method alone (tolerances 1e-12).
 
     Returns
     -------
@@ -164,18 +165,21 @@ def refine(problem: Problem, x0: np.ndarray, max_iterations: int = 100, tol: flo
     """
     lo, hi = problem.bounds
     x0 = np.asarray(x0, dtype=float)
-    if hasattr(problem.model, "kernel"):
-        x, cost, status = _lm(x0, problem.free, problem.theta_fixed, lo, hi, max_iterations, tol,
-                              *problem.kernel())
-        if status == LM_CONVERGED:
-            return x, float(cost), LM_CONVERGED
-        # a hard start (ill-conditioned, large residuals): the trust-region method from it
-        result = _least_squares(problem, x0, max_nfev=2 * max_iterations)
-        if not result.cost < cost:
-            return x, float(cost), LM_MAX_ITERATIONS
-    else:
+    if not hasattr(problem.model, "kernel"):
         result = _least_squares(problem, x0, max_nfev=3 * max_iterations, tol=1e-12)
-    return result.x, float(result.cost), LM_CONVERGED if result.status > 0 else LM_MAX_ITERATIONS
+        return result.x, float(result.cost), LM_CONVERGED if result.status > 0 else LM_MAX_ITERATIONS
+    x, cost, status = _lm(x0, problem.free, problem.theta_fixed, lo, hi, max_iterations, tol,
+                          *problem.kernel())
+    if status == LM_CONVERGED:
+        return x, float(cost), LM_CONVERGED
+    # a hard start (ill-conditioned, large residuals): the trust-region method from it finds
+    # the basin, the compiled fit converges in it
+    start = _least_squares(problem, x0, max_nfev=60, tol=1e-6).x
+    polished, polished_cost, status = _lm(start, problem.free, problem.theta_fixed, lo, hi,
+                                          max_iterations, tol, *problem.kernel())
+    if not polished_cost < cost:
+        return x, float(cost), LM_MAX_ITERATIONS
+    return polished, float(polished_cost), status
 
 
 def jacobian_rank(problem: Problem, x: np.ndarray, rtol: float = 1e-8) -> int:

@@ -9,11 +9,13 @@ basin even where another is lower. The repair therefore combines
   fit, a multistart of the whole problem, every profile point and every
   re-fit): at each point the candidates with the lowest -LL once the profiled
   parameter is moved to the point's value (one batch evaluation) are re-fitted;
-* fresh Latin-hypercube starts at every point, every round, and in the first
-  round at every other point one start of scipy's trust-region reflective
-  method (at the range's two ends as many as the other probes), whose
-  interior path reaches basins next to the bounds that the projected steps
-  of the compiled fit tend to miss;
+* fresh Latin-hypercube starts at every point, every round (three times as
+  many at the range's two ends, where basins with nuisance parameters at their
+  bounds cross the profile most often), and in the first round at every other
+  point one start of scipy's trust-region reflective method (at the ends as
+  many as the other probes), whose interior path reaches basins next to the
+  bounds that the projected steps of the compiled fit tend to miss (the
+  compiled fit then converges from where it stopped);
 * sweeps that propagate any improvement to the neighbours in both directions;
 * grid refinement where the profile changes fast near the threshold or jumps,
   and perturbed restarts at the ends of a remaining jump;
@@ -142,8 +144,10 @@ class Path:
         sub = self.problem.with_free(self.others, theta)
         try:
             if self.others.size and reflective:
-                x, nll = least_squares_fit(sub, theta[self.others])
-                theta, status = sub.full(x), LM_CONVERGED
+                # the reflective method reaches the basin, the compiled fit converges in it
+                x, _ = least_squares_fit(sub, theta[self.others], max_nfev=60, tol=1e-6)
+                x, nll, status = refine(sub, x)
+                theta = sub.full(x)
             elif self.others.size:
                 x, nll, status = refine(sub, theta[self.others])
                 theta = sub.full(x)
@@ -330,11 +334,14 @@ def repair_round(path: Path, options, rng: np.random.Generator, first: bool = Fa
         if first and options.reflective_every and k % options.reflective_every == 0:
             probe = path.lhs_starts(1, rng)
             changed |= path.offer(k, path.best_fit(path.grid[k], probe, reflective=True))
-        if first and options.reflective_every and k in (0, path.size - 1):
-            # the range's ends, where basins with nuisance parameters at their bounds
-            # (reached by the reflective method) cross the profile most often
-            probes = path.lhs_starts(options.n_probes, rng)
-            changed |= path.offer(k, path.best_fit(path.grid[k], probes, reflective=True))
+        if k in (0, path.size - 1):
+            # the range's ends, where basins with nuisance parameters at their bounds cross
+            # the profile most often: more fresh starts, and in the first round reflective ones
+            probes = path.lhs_starts(3 * options.n_probes, rng)
+            changed |= path.offer(k, path.best_fit(path.grid[k], probes))
+            if first and options.reflective_every:
+                probes = path.lhs_starts(options.n_probes, rng)
+                changed |= path.offer(k, path.best_fit(path.grid[k], probes, reflective=True))
     changed |= sweep(path)
     new = refinement_points(path, options.delta, 1e-4 * (path.grid[-1] - path.grid[0]))
     for value in new:

@@ -190,3 +190,20 @@ def format_changes(changes: Sequence[dict]) -> str:
     return "\n".join(f"row {c['dataset']:3d} ({c['subset']}) {HELD[c['fixed_at']]:5s} {c['design']} {c['param']:6s} "
                      f"{c['before']:29s} {ci(c['ci_before']):24s} -> {c['after']:29s} "
                      f"{ci(c['ci_after'])}" for c in changes)
+
+
+def format_refinement(history: Sequence[dict], names: Sequence[str]) -> str:
+    """One line per data set, design and round of a refinement
+    (:attr:`~hemolib.identifiability.refinement.Refinement.history`): the local runs, the
+    parameters the region narrows (its width as a fraction of the range), the emulators
+    holding there (``local``, or ``global`` where a local fit was no better), their
+    share of the covariance, the largest MLE and interval-end moves, and convergence."""
+    lines = ["row design round  runs emulators  share  MLE move  end move  converged  region "
+             "(fraction of range)"]
+    for h in history:
+        narrowed = ", ".join(f"{n} {f:.2f}" for n, f in zip(names, h["region"]) if f < 0.999)
+        lines.append(f"{h['dataset']:3d} {h['design']:6s} {h['round']:5d} {h['local_runs']:5d} "
+                     f"{h['kind']:9s} {h['emulator_share']:6.3f} {h['mle_move']:9.4f} "
+                     f"{h['end_move']:9.3g}  "
+                     f"{'yes' if h['converged'] else 'no':9s}  {narrowed or 'whole box'}")
+    return "\n".join(lines)

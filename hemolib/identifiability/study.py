@@ -15,6 +15,7 @@ from ..datasets import atomic_savez
 from ..emulator import DEFAULT_OUTPUTS, EmulatorSet, training_mask
 from ..errors import IdentifiabilityError
 from .likelihood import Problem, design_outputs, make_problem
+from .local import local_arrays, read_local
 from .models import EmulatedDesign
 from .noise import STUDY_ERRORS, ErrorModel
 from .optimize import Fit, fit_mle, jacobian_rank
@@ -138,7 +139,7 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
                 subsets: dict | None = None, *, errors: ErrorModel = STUDY_ERRORS,
                 truths: dict | None = None, start_at_truth: bool = False,
                 fixed_at="full fit", options: ProfileOptions = ProfileOptions(), n_starts: int = 10, seed: int = 0,
-                executor=None, progress: bool = True) -> dict:
+                local: Mapping | None = None, executor=None, progress: bool = True) -> dict:
     """Profile likelihoods of several data sets for several designs and parameter subsets.
 
     For each data set and design the full model (all parameters free) is
@@ -177,6 +178,11 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
         Latin-hypercube starts of each multistart fit.
     seed : int
         Seed of the starts.
+    local : mapping, optional
+        {(key, design): LocalEmulator} (:mod:`~hemolib.identifiability.refinement`):
+        those designs use the local emulators in their region, the measurement
+        part of ``errors`` plus the local error covariance, and the local
+        emulators' start as an extra start of the full fit.
     executor : concurrent.futures.Executor, optional
         Runs the problems in parallel (default: in this process).
     progress : bool
@@ -200,15 +206,22 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
     if (start_at_truth or "truth" in names) and truths is None:
         raise IdentifiabilityError("start_at_truth and fixed_at='truth' need the true parameters "
                                    "(truths)")
-    bases, fits, replaced = {}, {}, {}
+    local = local or {}
+    bases, fits, replaced, described = {}, {}, {}, {}
     for key, data in datasets.items():
         for design in designs:
-            model = EmulatedDesign(emulators, design_outputs(design))
+            refined = local.get((key, design))
+            if refined is None:
+                model, error_model, extra = EmulatedDesign(emulators, design_outputs(design)), errors, ()
+            else:
+                model, error_model = refined.design(emulators), refined.errors(errors.measurement)
+                extra = (refined.start,)
             blocks = [np.asarray(data[q], dtype=float) for q in model.outputs]
             bases[key, design] = base = make_problem(
                 model, np.concatenate(blocks), model.block_sizes,
-                whitening=errors.whitening(model.outputs, blocks))
-            extra = (truths[key],) if start_at_truth else ()
+                whitening=error_model.whitening(model.outputs, blocks))
+            described[key, design] = error_model.describe()
+            extra += (truths[key],) if start_at_truth else ()
             fits[key, design] = fit_mle(base, n_starts=n_starts, seed=seed, extra_starts=extra)
             replaced[key, design] = 0
             for free in free_of.values():
@@ -265,7 +278,7 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
                              replace(fit, rank=jacobian_rank(problem, fit.theta[free_of[name]])),
                              max_rank=base.model.n_components * len(base.model.outputs),
                              fixed_at=label, replaced=times, problem=problem,
-                             errors=errors.describe())
+                             errors=described[key, design])
         for i, prof in outcome.profiles.items():
             result.profiles[i] = replace(prof, mle_replaced=times > 0)
         studies[key].append(result)
@@ -320,11 +333,16 @@ def summary_rows(results: Sequence[StudyResult], space, dataset: int,
     (``ci``, None for an open end, with ``open`` giving why), class, the
     profiled range in natural units and by name (``profile_range``), the
     Jacobian rank, what the fixed parameters were held at, the profile's
-    ``quality`` record (:meth:`Profile.quality`) and, given the true
-    parameters ``truth`` (natural units, synthetic data), the true value.
+    ``quality`` record (:meth:`Profile.quality`), given the true parameters
+    ``truth`` (natural units, synthetic data) the true value, and for a design
+    with local emulators (:mod:`~hemolib.identifiability.refinement`) ``local``:
+    the profile points where the global emulator takes part (``junction``:
+    weight of the local one below 1) and whether the interval lies where the
+    local emulators alone hold (``interval_local``); else None.
     """
     rows = []
     for result in results:
+        region = getattr(getattr(result.problem, "model", None), "region", None)
         for index, prof in result.profiles.items():
             interval = prof.interval
             rows.append({"dataset": dataset, "subset": result.subset, "design": result.design,
@@ -340,8 +358,19 @@ def summary_rows(results: Sequence[StudyResult], space, dataset: int,
                          "profile_range": prof.range,
                          "rank": result.fit.rank, "max_rank": result.max_rank,
                          "fixed_at": result.fixed_at,
-                         "quality": prof.quality(space.names)})
+                         "quality": prof.quality(space.names),
+                         "local": None if region is None else _local_record(region, prof)})
     return rows
+
+
+def _local_record(region, prof: Profile) -> dict:
+    """Where a profile left the local emulators' region (see :func:`summary_rows`)."""
+    finite = np.isfinite(prof.nll)
+    weight = np.ones(prof.grid.size)
+    weight[finite] = region.weight(prof.theta[finite])
+    within = finite & (prof.nll <= prof.interval.threshold)
+    return {"junction": int(np.count_nonzero(finite & (weight < 1))),
+            "interval_local": bool(np.all(weight[within] == 1))}
 
 
 def default_datasets(test, n: int = 5) -> list[int]:
@@ -360,7 +389,8 @@ _INTERVAL_FIELDS = ("lower", "upper", "classification", "threshold", "open_lower
                     "disjoint")
 
 
-def save_studies(path, studies: dict, space, config: dict | None = None) -> None:
+def save_studies(path, studies: dict, space, config: dict | None = None,
+                 local: Mapping | None = None) -> None:
     """Write {dataset row: [StudyResult]} to an npz file, every field of the results.
 
     Parameters
@@ -375,8 +405,12 @@ def save_studies(path, studies: dict, space, config: dict | None = None) -> None
         JSON-serialisable description of how the emulators were built (data
         set, training size, degree, ...), so that the problems can be rebuilt
         (``python -m hemolib check-profiles``).
+    local : mapping, optional
+        {(row, design): LocalEmulator} the results of those designs were
+        computed with (stored with their runs, and rebuilt on loading).
     """
-    arrays, entries = {}, []
+    arrays, local_entries = local_arrays(local or {})
+    entries = []
     for row, results in studies.items():
         for result in results:
             key = f"{row}/{result.design}/{result.subset}/{result.fixed_at}"
@@ -403,7 +437,7 @@ def save_studies(path, studies: dict, space, config: dict | None = None) -> None
                             "replaced": result.replaced, "errors": result.errors,
                             "profiles": profiles})
     meta = {"model": space.model, "param_names": list(space.names), "results": entries,
-            "config": config or {}}
+            "config": config or {}, "local": local_entries}
     arrays["meta"] = np.array(json.dumps(meta))
     atomic_savez(path, **arrays)
 
@@ -421,12 +455,14 @@ def load_studies(path, emulators: EmulatorSet | None = None) -> dict:
     """Inverse of :func:`save_studies`: {dataset row: [StudyResult]}.
 
     With ``emulators`` (built as the file's ``config`` describes) each result's
-    ``problem`` is rebuilt, so that its profiles can be checked or extended.
+    ``problem`` is rebuilt, with the local emulators it was computed with
+    (:func:`load_local`), so that its profiles can be checked or extended.
     """
     meta = read_meta(path)
     names = meta["param_names"]
     studies: dict[int, list[StudyResult]] = {}
     with np.load(path) as data:
+        local = {} if emulators is None else read_local(meta.get("local", []), data, emulators)
         for entry in meta["results"]:
             key = f"{entry['row']}/{entry['design']}/{entry['subset']}/{entry['fixed_at']}"
             fixed = tuple(names.index(n) for n in entry["fixed"])
@@ -435,7 +471,9 @@ def load_studies(path, emulators: EmulatorSet | None = None) -> dict:
                       int(f["status"]), data[f"{key}/fit/starts"], int(f["rank"]))
             problem = None
             if emulators is not None and f"{key}/problem/data" in data.files:
-                model = EmulatedDesign(emulators, design_outputs(entry["design"]))
+                refined = local.get((entry["row"], entry["design"]))
+                model = (EmulatedDesign(emulators, design_outputs(entry["design"]))
+                         if refined is None else refined.design(emulators))
                 problem = Problem(model, data[f"{key}/problem/data"], data[f"{key}/problem/whitening"],
                                   np.setdiff1d(np.arange(len(names)), fixed),
                                   data[f"{key}/problem/theta_fixed"])
@@ -453,6 +491,14 @@ def load_studies(path, emulators: EmulatorSet | None = None) -> dict:
                     **arrays)
             studies.setdefault(int(entry["row"]), []).append(result)
     return studies
+
+
+def load_local(path, emulators: EmulatorSet) -> dict:
+    """{(row, design): LocalEmulator} stored in a studies file, rebuilt with the global
+    ``emulators`` (empty for a file without refined designs)."""
+    meta = read_meta(path)
+    with np.load(path) as data:
+        return read_local(meta.get("local", []), data, emulators)
 
 
 def _check_task(args) -> ProfileCheck:
