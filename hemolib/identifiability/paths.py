@@ -12,10 +12,10 @@ basin even where another is lower. The repair therefore combines
 * fresh Latin-hypercube starts at every point, every round (three times as
   many at the range's two ends, where basins with nuisance parameters at their
   bounds cross the profile most often), and in the first round at every other
-  point one start of scipy's trust-region reflective method (at the ends as
-  many as the other probes), whose interior path reaches basins next to the
-  bounds that the projected steps of the compiled fit tend to miss (the
-  compiled fit then converges from where it stopped);
+  point one start of scipy's trust-region reflective method and one from the
+  MLE (at the ends as many as the other probes), whose interior path reaches
+  basins next to the bounds that the projected steps of the compiled fit tend
+  to miss (the compiled fit then converges from where it stopped);
 * sweeps that propagate any improvement to the neighbours in both directions;
 * grid refinement where the profile changes fast near the threshold or jumps,
   and perturbed restarts at the ends of a remaining jump;
@@ -332,7 +332,7 @@ def repair_round(path: Path, options, rng: np.random.Generator, first: bool = Fa
             probes = path.lhs_starts(options.n_probes, rng)
             changed |= path.offer(k, path.best_fit(path.grid[k], probes))
         if first and options.reflective_every and k % options.reflective_every == 0:
-            probe = path.lhs_starts(1, rng)
+            probe = path.lhs_starts(1, rng) + list(extra)
             changed |= path.offer(k, path.best_fit(path.grid[k], probe, reflective=True))
         if k in (0, path.size - 1):
             # the range's ends, where basins with nuisance parameters at their bounds cross
