@@ -166,8 +166,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         summaries[model] = _summary(result) | {"parameters": DEMO_PARAMETERS[model],
                                                "seconds": round(elapsed, 3)}
         low, high = summaries[model]["MPA_midpoint_pressure_mmHg"]
-        print(f"{model:16s} {result.cycles + 1:3d} cycles {elapsed:6.2f} s  MPA midpoint pressure "
-              f"{low:6.1f}-{high:6.1f} mmHg")
+        print(f"{model:16s} {result.cycles:3d} cycles before the output cycle {elapsed:6.2f} s  "
+              f"MPA midpoint pressure {low:6.1f}-{high:6.1f} mmHg")
     fig = plot_waveforms(results)
     fig.savefig(out / "demo_waveforms.png", dpi=120)
     (out / "summary.json").write_text(json.dumps(summaries, indent=2) + "\n")

@@ -36,8 +36,11 @@ def test_help_documents_units(capsys):
     assert "k1 [g cm^-1 s^-2]" in text and "rmin [cm]" in text
 
 
-def test_demo_writes_figure_and_summary(tmp_path):
+def test_demo_writes_figure_and_summary(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "demo_waveforms.png").stat().st_size > 10_000
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(summary) == {"windkessel", "structured-tree"}
+    printed = capsys.readouterr().out
+    for model, entry in summary.items():  # the printed count is the summary's, said the same way
+        assert f"{model:16s} {entry['cycles']:3d} cycles before the output cycle" in printed
