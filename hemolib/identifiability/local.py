@@ -38,9 +38,10 @@ class LocalEmulator:
     emulators : EmulatorSet
         The emulators holding in the region (see ``kind``).
     covariance : EmulatorCovariance
-        Error covariance of the local emulators from out-of-fold residuals over
-        the region (in its ramps the global emulator takes part, but there the
-        profiles that built the region were beyond its margin).
+        Error covariance in the region: of the local emulators from their
+        out-of-fold residuals, or of the global ones where they were kept (in
+        the ramps both take part, but there the profiles that built the region
+        were beyond its margin).
     start : numpy.ndarray
         (P,) theta' of the MLE the region was built around (a start of the next fit).
     seed : int

@@ -193,8 +193,7 @@ class Region:
 
     def weight(self, thetas: np.ndarray) -> np.ndarray:
         """(N,) weight of the local emulator at theta' rows (N, P)."""
-        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
-        return np.array([_blend_weight(t, *self.arrays)[0] for t in thetas])
+        return _blend_weights(np.atleast_2d(np.asarray(thetas, dtype=float)), *self.arrays)
 
     def space(self, space):
         """The ParameterSpace of the box (natural-unit bounds), for sampling and local fits."""
@@ -308,6 +307,15 @@ def _blend_weight(theta, lower, upper, width, ramp_lower, ramp_upper):
                 g *= factor[e]
         grad[d] = g
     return np.prod(factor), grad
+
+
+@njit(cache=True)
+def _blend_weights(thetas, lower, upper, width, ramp_lower, ramp_upper):
+    """(N,) weights of :class:`Region` at theta' rows (N, P)."""
+    out = np.empty(thetas.shape[0])
+    for n in range(thetas.shape[0]):
+        out[n] = _blend_weight(thetas[n], lower, upper, width, ramp_lower, ramp_upper)[0]
+    return out
 
 
 @njit(cache=True, error_model="numpy")
