@@ -115,6 +115,78 @@ def test_paper_method_matches_exact_when_scores_uncorrelated(fitted):
     assert np.all(truncated.first <= paper.first + 1e-15)
 
 
+def hand_emulator() -> PCAPCE:
+    """A two-component emulator in two variables with chosen coefficients and PCA basis.
+
+    Coefficients z_{q,alpha} (the constant term is ignored by the indices)::
+
+        alpha   (0,0) (0,1) (1,0) (0,2) (1,1) (2,0)
+        z_1      0.5    2     1     0     1     1     D_1 = 4 + 1 + 1 + 1 = 7
+        z_2     -0.3   -1     2     0     1    -1     D_2 = 1 + 4 + 1 + 1 = 7
+
+    Loadings eta_1 = (1, 2, 2)/3 and eta_2 = (2, 1, -2)/3 (orthonormal) at
+    three instants, score variances v = (5, 3) and output variances
+    V_Y = (2, 3, 4) (each above sum_q v_q eta_q^2, as for real data).
+    """
+    model = PCAPCE(box(2), n_components=2, degree=2)
+    model.multi_indices_ = TensorBasis(2, 2).indices
+    chosen = ({(0, 0): 0.5, (0, 1): 2.0, (1, 0): 1.0, (1, 1): 1.0, (2, 0): 1.0},
+              {(0, 0): -0.3, (0, 1): -1.0, (1, 0): 2.0, (1, 1): 1.0, (2, 0): -1.0})
+    model.coefficients_ = np.array([[z.get(tuple(alpha), 0.0) for alpha in model.multi_indices_]
+                                    for z in chosen])
+    model.components_ = np.array([[1.0, 2.0, 2.0], [2.0, 1.0, -2.0]]) / 3
+    model.score_variance_ = np.array([5.0, 3.0])
+    model.output_variance_ = np.array([2.0, 3.0, 4.0])
+    return model
+
+
+def paper_formula(s_first, cross_first, s_total, cross_total, v, eta, var_y):
+    """The paper's point-wise indices of one parameter for two components, written out.
+
+    S_i(t) = [S_i^1 v_1 eta_1^2 + S_i^2 v_2 eta_2^2 + 2 c_A eta_1 eta_2] / V_Y(t) and
+    S_Ti(t) = 1 - [(1 - S_Ti^1) v_1 eta_1^2 + (1 - S_Ti^2) v_2 eta_2^2 + 2 c_T eta_1 eta_2] / V_Y(t),
+    with c_A, c_T the sums of z_1 z_2 over the pure and the containing terms.
+    """
+    first = (s_first[0] * v[0] * eta[0] ** 2 + s_first[1] * v[1] * eta[1] ** 2
+             + 2 * cross_first * eta[0] * eta[1]) / var_y
+    total = 1 - ((1 - s_total[0]) * v[0] * eta[0] ** 2 + (1 - s_total[1]) * v[1] * eta[1] ** 2
+                 + 2 * cross_total * eta[0] * eta[1]) / var_y
+    return first, total
+
+
+def test_paper_method_two_components_by_hand():
+    """The published formula with its cross terms, from sums done by hand (see :func:`hand_emulator`).
+
+    x1: pure terms (1,0), (2,0): S_1^q = (2/7, 5/7), cross sum 1*2 + 1*(-1) = 1;
+    terms containing x1 (1,0), (1,1), (2,0): S_T1^q = (3/7, 6/7), cross sum 2 + 1 - 1 = 2.
+    x2: pure (0,1), (0,2): S_2^q = (4/7, 1/7), cross sum -2;
+    containing (0,1), (0,2), (1,1): S_T2^q = (5/7, 2/7), cross sum -2 + 1 = -1.
+
+    MODEL.md section 12 asks for the scripts' sign convention: the cross terms
+    run over the terms *containing* x_i and enter with a plus sign. The
+    conditional variance would need the terms not containing x1, here only
+    (0,1) with z_1 z_2 = -2, of the opposite sign to the coded +2.
+    """
+    model = hand_emulator()
+    v, eta, var_y = model.score_variance_, model.components_, model.output_variance_
+    result = pointwise_sobol(model, method="paper")
+    by_hand = {0: ((2 / 7, 5 / 7), 1.0, (3 / 7, 6 / 7), 2.0),
+               1: ((4 / 7, 1 / 7), -2.0, (5 / 7, 2 / 7), -1.0)}
+    for i, sums in by_hand.items():
+        first, total = paper_formula(*sums, v, eta, var_y)
+        np.testing.assert_allclose(result.first[:, i], first, rtol=1e-12)
+        np.testing.assert_allclose(result.total[:, i], total, rtol=1e-12)
+    # two entries as fractions: (10/63 + 60/63 + 28/63)/2 at the first instant, and at the
+    # last 1 - (80/63 + 12/63 - 112/63)/4, above 1 as the study reports for the MPA
+    assert result.first[0, 0] == pytest.approx(7 / 9, rel=1e-12)
+    assert result.total[2, 0] == pytest.approx(1 + 5 / 63, rel=1e-12)
+    # truncating the first-order sums to degree 1 drops (2,0) from S_1^q and from its cross sum
+    truncated = pointwise_sobol(model, method="paper", first_order_degree=1)
+    first, _ = paper_formula((1 / 7, 4 / 7), 2.0, (3 / 7, 6 / 7), 2.0, v, eta, var_y)
+    np.testing.assert_allclose(truncated.first[:, 0], first, rtol=1e-12)
+    np.testing.assert_allclose(truncated.total, result.total, rtol=1e-12)
+
+
 def test_result_helpers(fitted):
     result = sobol_indices(fitted[3])
     table = result.table()
