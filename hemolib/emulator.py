@@ -401,7 +401,20 @@ def msre(emulators: EmulatorSet, dataset: Dataset, outputs: Sequence[str] | None
          ) -> dict[str, np.ndarray]:
     """Mean squared relative error of each emulator on each successful sample.
 
-    MSRE_i = mean over the instants of ((Y_i(t) - M_i(t)) / max_t Y_i(t))^2.
+    MSRE_i = mean over the instants t of ((Y_i(t) - M_i(t)) / max_t Y_i(t))^2,
+
+    with Y_i the simulated series of sample i and M_i the emulator's prediction
+    at its parameters; the scale max_t Y_i(t) is that of the simulation, not of
+    the prediction. Dimensionless.
+
+    Parameters
+    ----------
+    emulators : EmulatorSet
+        Fitted emulators.
+    dataset : Dataset
+        Test ensemble; failed samples are left out.
+    outputs : sequence of str, optional
+        Quantities of interest to score (default: every emulator of the set).
 
     Returns
     -------

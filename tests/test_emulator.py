@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from hemolib import parameter_space
-from hemolib.emulator import PCAPCE, LeastSquares, fit_emulators, training_mask
+from hemolib.datasets import Dataset
+from hemolib.emulator import PCAPCE, LeastSquares, fit_emulator_set, fit_emulators, msre, training_mask
 from hemolib.polynomials import TensorBasis, legendre
 
 
@@ -168,3 +169,39 @@ def test_fit_emulators_and_filter(small_dataset):
     expected = ds.ok & (np.ptp(mpa, axis=1) >= 6) & (mpa.max(axis=1) <= 100)
     np.testing.assert_array_equal(training_mask(tree), expected)
     np.testing.assert_array_equal(training_mask(tree, None), ds.ok)
+
+
+def test_msre_by_hand():
+    """MSRE_i = mean_t ((Y_i(t) - M_i(t)) / max_t Y_i(t))^2 over the successful samples only.
+
+    The emulators reproduce M(u) = m + u_1 e exactly (one component, degree 1),
+    with m = (2, 3, 3, 2) and e = (2, 0, -2, 0) for P1 and 2 m, 2 e for Q2:
+
+    * at u = 0, M = m; Y = (2, 4, 3, 1) gives errors (0, 1, 0, -1)/4, MSRE 1/32;
+    * at u_1 = 0.5, M = (3, 3, 2, 2); Y = (3, 3, 2, 4) gives (0, 0, 0, 2)/4, MSRE 1/16
+      (scaled by the maximum of the prediction, 3, it would be 1/9);
+    * a failed sample (NaN series) is left out.
+
+    Q2 is twice P1 in both data and emulator, so its errors equal those of P1.
+    """
+    space = parameter_space("windkessel")
+    train = space.sample(30, seed=8)
+    m, e = np.array([2.0, 3.0, 3.0, 2.0]), np.array([2.0, 0.0, -2.0, 0.0])
+    shape = m + np.outer(space.to_unit(train)[:, 0], e)
+    emulators = fit_emulator_set(space, train, {"P1": shape, "Q2": 2 * shape},
+                                 n_components=1, degree=1)
+    u = np.zeros((3, space.dim))
+    u[1, 0] = 0.5
+    pressure = np.full((3, 3, 4), np.nan)  # (samples, vessels, instants)
+    pressure[0, 0] = [2.0, 4.0, 3.0, 1.0]
+    pressure[1, 0] = [3.0, 3.0, 2.0, 4.0]
+    flow = np.roll(2 * pressure, 1, axis=1)  # Q2 is vessel 2, the LPA
+    data = Dataset("windkessel", space.from_unit(u), space.names, pressure=pressure, flow=flow,
+                   area=pressure, t=np.arange(4.0), ok=np.array([True, True, False]),
+                   error=np.array(["", "", "StabilityError"]), cycles=np.array([5, 5, -1]),
+                   seconds=np.ones(3))
+    errors = msre(emulators, data)
+    assert set(errors) == {"P1", "Q2"}
+    for qoi in ("P1", "Q2"):
+        np.testing.assert_allclose(errors[qoi], [1 / 32, 1 / 16], rtol=1e-10)
+    assert set(msre(emulators, data, ["Q2"])) == {"Q2"}
