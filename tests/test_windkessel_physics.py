@@ -75,11 +75,25 @@ def test_mass_imbalance_is_first_order():
     assert 1.6 < imbalance[0] / imbalance[1] < 2.4
 
 
-def test_output_cycle_is_periodic(periodic):
-    """The output cycle repeats the cycle before it to within the periodic tolerance."""
-    _, r = periodic
-    assert r.converged and r.sse[-1] < 1e-12
-    assert r.periodicity < 1e-12
+def test_one_more_cycle_repeats_the_output_cycle(periodic):
+    """One further plain cycle reproduces the output cycle in every vessel and quantity.
+
+    The periodic test only watches the MPA inlet pressure: between the two
+    tested cycles it changed by at most sqrt(SSE) at any instant. The periodic
+    orbit attracts, so a further plain cycle changes less, and near the orbit
+    what is left is the slow relaxation of the Windkessel charges, which moves
+    pressure, flow and area of the whole network together. So no pressure, flow
+    or area anywhere may change by more than sqrt(SSE) relative to the inlet
+    pressure maximum (2e-9 and 2e-10 here; seen 2e-11 and 1e-12).
+    """
+    params, r = periodic
+    extra = simulate("windkessel", params, settings=every_step(output_cycle="extra"))
+    assert r.converged and extra.cycles == r.cycles + 1
+    bound = np.sqrt(r.sse[-1]) / np.max(np.abs(r.pressure[0, 0]))
+    for q in ("pressure", "flow", "area"):
+        last, after = getattr(r, q), getattr(extra, q)
+        change = np.max(np.abs(after - last), axis=-1) / np.max(np.abs(last), axis=-1)
+        assert np.all(change < bound), (q, float(change.max()), bound)
 
 
 def test_grid_refinement_converges():
