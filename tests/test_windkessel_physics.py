@@ -97,16 +97,20 @@ def test_one_more_cycle_repeats_the_output_cycle(periodic):
 
 
 def test_grid_refinement_converges():
-    """Refining grid and time step together (constant CFL number) converges.
+    """Refining grid and time step together (constant CFL number) converges at first order.
 
     The interior Lax-Wendroff scheme is second order, but the backward-Euler
     Windkessel and the first-order characteristic boundary updates make the
-    global error first order: the successive differences shrink by about 2.
-    The midpoints are interpolated at the exact vessel centres and each inflow
-    sample is applied at its own instant, so that all grids see the same problem.
+    global error first order: the successive differences halve. The midpoints
+    are interpolated at the exact vessel centres and each inflow sample is
+    applied at its own instant, so that all grids see the same problem.
+    From 10, 20 and 40 points per cm flow is not yet in its first-order regime
+    (orders 1.14 pressure, 1.44 flow, 1.04 area); from 20, 40 and 80 the
+    orders are 1.01, 1.10 and 0.99, and the finest difference is 4e-6 to 7e-6
+    of the waveform maximum.
     """
     results = []
-    for points in (10, 20, 40):
+    for points in (20, 40, 80):
         settings = dataclasses.replace(
             preset("windkessel"), points_per_cm=points, steps_per_period=8192 * points // 10,
             truncate_vessel_length=False, midpoint="interpolate", inflow_lead_one_sample=False,
@@ -117,5 +121,5 @@ def test_grid_refinement_converges():
         d1 = np.max(np.abs(coarse - medium))
         d2 = np.max(np.abs(medium - fine))
         order = np.log2(d1 / d2)
-        assert 0.9 < order < 2.5, (q, order)
-        assert d2 < 1e-2 * np.max(np.abs(fine)), q
+        assert 0.8 < order < 1.3, (q, order)
+        assert d2 < 1e-4 * np.max(np.abs(fine)), q
