@@ -64,8 +64,13 @@ def simulate(model: str, params: Mapping[str, float], *,
     --------
     >>> result = simulate("windkessel", {"k1": 1e7, "k2": -20, "k3": 1e5, "Rp1": 2, "Rp2": 2,
     ...                                  "Rd1": 8, "Rd2": 8, "CT1": 0.3, "CT2": 0.3})
-    >>> result.pressure.shape
-    (3, 3, 512)
+    >>> result.converged, result.pressure.shape  # (vessel, location, instant)
+    (True, (3, 3, 512))
+
+    The mean MPA flow is the mean inflow, 87.5 mL per 0.9 s beat:
+
+    >>> round(float(result.flow[0, 1].mean()), 2)
+    97.22
     """
     model = check_model(model)
     settings = preset(model) if settings is None else settings
