@@ -1,9 +1,17 @@
 """hemolib: identifiability analysis of a 1D pulmonary blood-flow model.
 
 Simulate pulse waves in the main, left and right pulmonary arteries with
-Windkessel or structured-tree outlets (:func:`simulate`), run ensembles, build
-PCA-PCE emulators, compute Sobol' indices and profile likelihoods.
+Windkessel or structured-tree outlets (:func:`simulate`), run ensembles
+(:func:`run_ensemble`, :func:`load_dataset`), build PCA-PCE emulators
+(:func:`fit_emulators`), compute Sobol' indices (:func:`sobol_indices`,
+:func:`pointwise_sobol`) and profile likelihoods
+(:mod:`hemolib.identifiability`).
+
+The ensemble, data-set, emulator and sensitivity names are imported on first
+use, so that ``import hemolib`` loads neither scikit-learn nor the emulators.
 """
+
+import importlib
 
 from .errors import (ConvergenceError, DatasetError, HemolibError, InflowError, ParameterError,
                      SettingsError, StabilityError)
@@ -13,9 +21,29 @@ from .simulator import PRESETS, CondensedResult, SimulationResult, SolverSetting
 
 __version__ = "0.1.0"
 
+_LAZY = {
+    "Dataset": "datasets", "load_dataset": "datasets", "run_ensemble": "ensemble",
+    "PCAPCE": "emulator", "fit_emulators": "emulator",
+    "pointwise_sobol": "sensitivity", "sobol_indices": "sensitivity",
+}
+"""Public names imported from their submodule on first access."""
+
 __all__ = [
     "CondensedResult", "ConvergenceError", "DatasetError", "HemolibError", "InflowError",
     "Network", "PRESETS", "ParameterError", "ParameterSpace", "SettingsError", "SimulationResult",
     "SolverSettings", "StabilityError", "Vessel", "parameter_space", "preset",
-    "pulmonary_network", "simulate",
+    "pulmonary_network", "simulate", *_LAZY,
 ]
+
+
+def __getattr__(name: str):
+    """Import a lazily exported name from its submodule and keep it in the package."""
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
