@@ -1,15 +1,18 @@
 # hemolib: `make run` runs the main job, `make test` the test suite; both set up .venv first.
+# The install pins the exact versions of constraints.txt; `make CONSTRAINTS= install` (into a
+# fresh .venv: rm -rf .venv first) takes the newest versions pyproject.toml allows instead.
 PYTHON ?= python3
+CONSTRAINTS ?= constraints.txt
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
 .PHONY: install run test benchmark data clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[test,cluster]"
+	$(PY) -m pip install --quiet $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e ".[test,cluster]"
 	touch $(STAMP)
 
 install: $(STAMP)
