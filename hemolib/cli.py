@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import HemolibError
+from .errors import HemolibError, ParameterError
 from .parameters import MODELS, parameter_space
 from .simulator import PRESETS, preset, simulate
 
@@ -48,15 +48,25 @@ def _parameter_help() -> str:
 
 
 def _parse_params(items: list[str]) -> dict[str, float]:
+    """``["k1=1e7", ...]`` -> {"k1": 1e7, ...}.
+
+    Raises
+    ------
+    ParameterError
+        For an item without ``=``, a value that is not a number, or a name given twice.
+    """
     params = {}
     for item in items:
         name, sep, value = item.partition("=")
+        name = name.strip()
         if not sep:
-            raise SystemExit(f"--param expects NAME=VALUE, got {item!r}")
+            raise ParameterError(f"--param expects NAME=VALUE, got {item!r}")
+        if name in params:
+            raise ParameterError(f"--param {name} is given twice; give each parameter once")
         try:
-            params[name.strip()] = float(value)
+            params[name] = float(value)
         except ValueError:
-            raise SystemExit(f"--param {name}: {value!r} is not a number") from None
+            raise ParameterError(f"--param {name}: {value!r} is not a number") from None
     return params
 
 

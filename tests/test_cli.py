@@ -29,6 +29,20 @@ def test_simulate_reports_bad_input(tmp_path, capsys):
     assert "missing: k2" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("items, message", [
+    (["k1"], "--param expects NAME=VALUE, got 'k1'"),
+    (["k1=stiff"], "--param k1: 'stiff' is not a number"),
+    (["k1=1e7", "k2=-20", "k1=2e7"], "--param k1 is given twice; give each parameter once"),
+])
+def test_simulate_refuses_bad_param(tmp_path, capsys, items, message):
+    args = ["simulate", "--model", "windkessel", "--out", str(tmp_path / "r.npz")]
+    for item in items:
+        args += ["--param", item]
+    assert main(args) == 2
+    assert capsys.readouterr().err == f"error: ParameterError: {message}\n"  # no traceback
+    assert not (tmp_path / "r.npz").exists()
+
+
 def test_help_documents_units(capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--help"])
