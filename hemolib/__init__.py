@@ -13,8 +13,8 @@ use, so that ``import hemolib`` loads neither scikit-learn nor the emulators.
 
 import importlib
 
-from .errors import (ConvergenceError, DatasetError, HemolibError, InflowError, ParameterError,
-                     SettingsError, StabilityError)
+from .errors import (BoundsError, ConvergenceError, DatasetError, HemolibError, InflowError,
+                     ParameterError, SettingsError, StabilityError)
 from .network import Network, Vessel, pulmonary_network
 from .parameters import ParameterSpace, parameter_space
 from .simulator import PRESETS, CondensedResult, SimulationResult, SolverSettings, preset, simulate
@@ -29,7 +29,7 @@ _LAZY = {
 """Public names imported from their submodule on first access."""
 
 __all__ = [
-    "CondensedResult", "ConvergenceError", "DatasetError", "HemolibError", "InflowError",
+    "BoundsError", "CondensedResult", "ConvergenceError", "DatasetError", "HemolibError", "InflowError",
     "Network", "PRESETS", "ParameterError", "ParameterSpace", "SettingsError", "SimulationResult",
     "SolverSettings", "StabilityError", "Vessel", "parameter_space", "preset",
     "pulmonary_network", "simulate", *_LAZY,

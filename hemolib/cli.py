@@ -24,8 +24,8 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import HemolibError, ParameterError
-from .parameters import MODELS, parameter_space
+from .errors import BoundsError, HemolibError, ParameterError
+from .parameters import MODELS, parameter_space, unit_text
 from .simulator import PRESETS, preset, simulate
 
 DEMO_PARAMETERS = {
@@ -41,7 +41,7 @@ def _parameter_help() -> str:
     lines = []
     for model in MODELS:
         space = parameter_space(model)
-        items = ", ".join(f"{n} [{u}] in [{lo:g}, {hi:g}]"
+        items = ", ".join(f"{n} [{unit_text(u)}] in [{lo:g}, {hi:g}]"
                           for n, u, lo, hi in zip(space.names, space.units, space.lower, space.upper))
         lines.append(f"{model}: {items}")
     return "; ".join(lines)
@@ -86,8 +86,11 @@ def _summary(result) -> dict:
 def cmd_simulate(args: argparse.Namespace) -> int:
     settings = preset(args.preset or args.model)
     start = time.perf_counter()
-    result = simulate(args.model, _parse_params(args.param), inflow=args.inflow,
-                      settings=settings, check_bounds=not args.no_bounds)
+    try:
+        result = simulate(args.model, _parse_params(args.param), inflow=args.inflow,
+                          settings=settings, check_bounds=not args.no_bounds)
+    except BoundsError as exc:
+        raise exc.spelled("--no-bounds") from None
     elapsed = time.perf_counter() - start
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

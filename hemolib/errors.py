@@ -16,6 +16,34 @@ class ParameterError(HemolibError, ValueError):
     """A model parameter is unknown, missing, non-finite, non-physical or out of bounds."""
 
 
+class BoundsError(ParameterError):
+    """A parameter lies outside the study's sampling bounds.
+
+    The message ends with the way to allow such values, as the caller spells
+    it: ``check_bounds=False`` for :func:`hemolib.simulate`, ``--no-bounds`` on
+    the command line (:meth:`spelled`).
+
+    Parameters
+    ----------
+    problem : str
+        The parameter, its value and the bounds it violates.
+    override : str
+        The caller's switch that allows values outside the bounds.
+    """
+
+    def __init__(self, problem: str, override: str = "check_bounds=False") -> None:
+        super().__init__(problem, override)
+        self.problem = problem
+        self.override = override
+
+    def __str__(self) -> str:
+        return f"{self.problem}; pass {self.override} to simulate outside them"
+
+    def spelled(self, override: str) -> "BoundsError":
+        """The same error naming another caller's switch, e.g. ``"--no-bounds"``."""
+        return BoundsError(self.problem, override)
+
+
 class SettingsError(HemolibError, ValueError):
     """A solver setting has an invalid value or an invalid combination of values."""
 

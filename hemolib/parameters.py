@@ -21,9 +21,29 @@ from typing import Mapping
 import numpy as np
 from scipy.stats import qmc
 
-from .errors import ParameterError, SettingsError
+from .errors import BoundsError, ParameterError, SettingsError
 
 MODELS = ("windkessel", "structured-tree")
+
+
+def unit_text(unit: str) -> str:
+    """A unit of :class:`ParameterSpace` as a reader says it.
+
+    ``"1"`` -> ``"dimensionless"``, ``"1 (x 9.66e-4 cm^5/dyn)"`` ->
+    ``"non-dimensional, x 9.66e-4 cm^5/dyn"``; physical units are unchanged.
+    """
+    if unit == "1":
+        return "dimensionless"
+    if unit.startswith("1 (") and unit.endswith(")"):
+        return f"non-dimensional, {unit[3:-1]}"
+    return unit
+
+
+def with_unit(value: float, unit: str) -> str:
+    """``5, "1 (x 9.66e-4 cm^5/dyn)"`` -> ``"5 (non-dimensional, x 9.66e-4 cm^5/dyn)"``;
+    ``5e8, "g cm^-1 s^-2"`` -> ``"5e+08 g cm^-1 s^-2"``."""
+    text = unit_text(unit)
+    return f"{value:g} {text}" if text == unit else f"{value:g} ({text})"
 
 
 def check_model(model: str) -> str:
@@ -44,7 +64,9 @@ class ParameterSpace:
     names : tuple of str
         Parameter names in column order.
     units : tuple of str
-        Unit of each parameter in natural units.
+        Unit of each parameter in natural units: ``"1"`` for a pure number,
+        ``"1 (x scale)"`` for a non-dimensional value of that scale (see
+        :func:`unit_text`).
     lower, upper : tuple of float
         Sampling bounds in natural units.
     log_scaled : tuple of bool
@@ -157,8 +179,9 @@ class ParameterSpace:
         Raises
         ------
         ParameterError
-            For unknown or missing names, non-finite values, and values outside
-            the sampling bounds when ``check_bounds`` is true.
+            For unknown or missing names and non-finite values; a
+            :class:`~hemolib.errors.BoundsError` for values outside the
+            sampling bounds when ``check_bounds`` is true.
         """
         if not isinstance(params, Mapping):
             raise ParameterError(f"parameters must be a mapping of name -> value, got "
@@ -180,10 +203,9 @@ class ParameterSpace:
             if not np.isfinite(value):
                 raise ParameterError(f"parameter {name} = {value} must be finite")
             if check_bounds and not self.lower[i] <= value <= self.upper[i]:
-                raise ParameterError(
-                    f"parameter {name} = {value:g} {self.units[i]} is outside the sampling bounds "
-                    f"[{self.lower[i]:g}, {self.upper[i]:g}]; pass check_bounds=False to "
-                    "simulate outside them")
+                raise BoundsError(
+                    f"parameter {name} = {with_unit(value, self.units[i])} is outside the sampling "
+                    f"bounds [{self.lower[i]:g}, {self.upper[i]:g}]")
             row[i] = value
         return row
 

@@ -43,11 +43,26 @@ def test_simulate_refuses_bad_param(tmp_path, capsys, items, message):
     assert not (tmp_path / "r.npz").exists()
 
 
-def test_help_documents_units(capsys):
+def test_simulate_names_its_own_bounds_switch(tmp_path, capsys):
+    args = ["simulate", "--model", "windkessel", "--out", str(tmp_path / "r.npz")]
+    for name, value in (DEMO_PARAMETERS["windkessel"] | {"CT1": 5.0}).items():
+        args += ["--param", f"{name}={value}"]
+    assert main(args) == 2
+    assert capsys.readouterr().err == (
+        "error: BoundsError: parameter CT1 = 5 (non-dimensional, x 9.66e-4 cm^5/dyn) is outside "
+        "the sampling bounds [1e-05, 1.2]; pass --no-bounds to simulate outside them\n")
+
+
+def test_help_documents_units(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "1000")  # one line per option: no wrapping inside a unit
     with pytest.raises(SystemExit):
         main(["simulate", "--help"])
     text = capsys.readouterr().out
-    assert "k1 [g cm^-1 s^-2]" in text and "rmin [cm]" in text
+    for entry in ("k1 [g cm^-1 s^-2]", "rmin [cm]", "alpha [dimensionless]",
+                  "CT1 [non-dimensional, x 9.66e-4 cm^5/dyn] in [1e-05, 1.2]",
+                  "Rd2 [non-dimensional, x 103.5 dyn s cm^-5]"):
+        assert entry in text
+    assert "1 (x" not in text
 
 
 def test_demo_writes_figure_and_summary(tmp_path, capsys):

@@ -123,8 +123,9 @@ def test_failures_are_recorded(tmp_path):
                       progress=False)
     np.testing.assert_array_equal(ds.ok, [True, False, False, True])
     assert ds.n_failed == 2
-    assert ds.error[1].startswith("ParameterError: parameter k1 = 5e+09")
-    assert ds.error[2].startswith("ParameterError: parameter Rp2 = -1")
+    assert ds.error[1].startswith("BoundsError: parameter k1 = 5e+09 g cm^-1 s^-2 is outside")
+    assert ds.error[2].startswith("BoundsError: parameter Rp2 = -1 (non-dimensional, x 103.5 dyn s "
+                                  "cm^-5) is outside")
     assert np.all(np.isnan(ds.pressure[1])) and ds.cycles[1] == -1
     assert np.all(np.isfinite(ds.pressure[[0, 3]]))
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hemolib import ParameterError, SettingsError, parameter_space
+from hemolib import BoundsError, ParameterError, SettingsError, parameter_space
+from hemolib.parameters import unit_text, with_unit
 
 
 @pytest.mark.parametrize("model, names", [
@@ -66,3 +67,26 @@ def test_validation_and_errors():
         space.sample(0, seed=1)
     with pytest.raises(SettingsError):
         parameter_space("tree")
+
+
+@pytest.mark.parametrize("unit, text, quantity", [
+    ("1 (x 9.66e-4 cm^5/dyn)", "non-dimensional, x 9.66e-4 cm^5/dyn",
+     "5 (non-dimensional, x 9.66e-4 cm^5/dyn)"),
+    ("1", "dimensionless", "5 (dimensionless)"),
+    ("g cm^-1 s^-2", "g cm^-1 s^-2", "5 g cm^-1 s^-2"),
+])
+def test_units_as_a_reader_says_them(unit, text, quantity):
+    assert unit_text(unit) == text
+    assert with_unit(5.0, unit) == quantity
+
+
+def test_bounds_message_names_the_library_switch():
+    space = parameter_space("windkessel")
+    params = dict(zip(space.names, space.sample(1, seed=0)[0])) | {"CT1": 5.0}
+    with pytest.raises(BoundsError) as info:
+        space.validate(params)
+    assert str(info.value) == ("parameter CT1 = 5 (non-dimensional, x 9.66e-4 cm^5/dyn) is outside "
+                               "the sampling bounds [1e-05, 1.2]; pass check_bounds=False to "
+                               "simulate outside them")
+    assert str(info.value.spelled("--no-bounds")).endswith("pass --no-bounds to simulate outside them")
+    assert space.validate(params, check_bounds=False)[space.index("CT1")] == 5.0
