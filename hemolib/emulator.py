@@ -35,6 +35,30 @@ from .polynomials import TensorBasis
 DEFAULT_OUTPUTS = ("P1", "Q2", "Q3", "A2", "A3")
 ALL_OUTPUTS = tuple(f"{q}{v}" for q in "PQA" for v in "123")
 
+
+def check_outputs(outputs: Sequence[str], emulated: Sequence[str] = ALL_OUTPUTS) -> None:
+    """Check that every name of ``outputs`` is a quantity of interest in ``emulated``.
+
+    Raises
+    ------
+    DatasetError
+        If a name is not a quantity of interest (the message lists those
+        there are), or a quantity is not in ``emulated`` (the message lists
+        those that are).
+    """
+    unknown = [q for q in outputs if q not in ALL_OUTPUTS]
+    if unknown:
+        what = "is not a quantity" if len(unknown) == 1 else "are not quantities"
+        raise DatasetError(f"{', '.join(map(repr, unknown))} {what} of interest; the quantities "
+                           f"are {', '.join(ALL_OUTPUTS)} (P pressure, Q flow, A area; "
+                           "1 MPA, 2 LPA, 3 RPA)")
+    missing = [q for q in outputs if q not in emulated]
+    if missing:
+        raise DatasetError(f"no emulator for {', '.join(missing)}: the emulators are of "
+                           f"{', '.join(emulated)}; fit_emulators(..., outputs=...) must include "
+                           "every output needed")
+
+
 PULSE_PRESSURE_MIN = 6.0
 """Training filter of the structured tree: minimum MPA midpoint pulse pressure [mmHg]."""
 PRESSURE_MAX = 100.0
@@ -109,8 +133,10 @@ class PCAPCE(BaseEstimator):
         if not np.all(np.isfinite(Y)):
             raise DatasetError("Y holds non-finite values; drop failed samples before fitting")
         if n <= k:
-            raise DatasetError(f"{n} training samples cannot determine {k} PCE coefficients; "
-                               "use more samples or a lower degree")
+            raise DatasetError(
+                f"{n} training samples cannot determine the {k} PCE coefficients of degree "
+                f"{self.degree} in {self.space.dim} parameters: degree {self.degree} needs at least "
+                f"{k + 1} samples; use more samples or a lower degree")
         if not 1 <= self.n_components <= min(Y.shape):
             raise DatasetError(f"n_components = {self.n_components} must be in 1..{min(Y.shape)}")
         self.mean_ = Y.mean(axis=0)
@@ -277,9 +303,15 @@ class EmulatorSet(Mapping):
     def __len__(self) -> int:
         return len(self._emulators)
 
+    def select(self, outputs: Sequence[str] | None = None) -> list[str]:
+        """The names of ``outputs`` (default: every emulator), checked by :func:`check_outputs`."""
+        names = list(outputs or self)
+        check_outputs(names, tuple(self))
+        return names
+
     def predict(self, params: np.ndarray, outputs: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         """{qoi: (n, T)} series at parameters (n, P), from one pass over the basis."""
-        names = list(outputs or self)
+        names = self.select(outputs)
         scores = self._basis.project(self.space.to_unit(np.atleast_2d(params)),
                                      self._stacked(names))
         return {q: self._emulators[q].series(s)
@@ -288,8 +320,8 @@ class EmulatorSet(Mapping):
     def jacobian(self, params: np.ndarray, outputs: Sequence[str] | None = None
                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Series {qoi: (n, T)} and Jacobians {qoi: (n, T, P)} from one basis evaluation."""
+        names = self.select(outputs)
         psi, grad = self._basis.gradient(self.space.to_unit(np.atleast_2d(params)))
-        names = list(outputs or self)
         values = {q: self._emulators[q].series(psi @ self._emulators[q].coefficients_.T)
                   for q in names}
         jacobians = {q: self._emulators[q].jacobian_from_basis(grad) for q in names}
@@ -320,9 +352,7 @@ def fit_emulators(dataset: Dataset, outputs: Sequence[str] = DEFAULT_OUTPUTS,
     n_components, degree : int
         Passed to :class:`PCAPCE`.
     """
-    unknown = [q for q in outputs if q not in ALL_OUTPUTS]
-    if unknown:
-        raise DatasetError(f"unknown outputs {unknown}; choose from {ALL_OUTPUTS}")
+    check_outputs(outputs)
     mask = training_mask(dataset, training_filter)
     series = {}
     for qoi in outputs:
@@ -409,7 +439,7 @@ def msre(emulators: EmulatorSet, dataset: Dataset, outputs: Sequence[str] | None
         {qoi: (n_ok,) errors} over the successful samples of ``dataset``.
     """
     ok = dataset.ok
-    names = list(outputs or emulators)
+    names = emulators.select(outputs)
     predicted = emulators.predict(dataset.params[ok], names)
     errors = {}
     for qoi in names:

@@ -8,8 +8,9 @@ import chaospy
 import numpy as np
 import pytest
 
-from hemolib import parameter_space
+from hemolib import DatasetError, parameter_space
 from hemolib.emulator import PCAPCE, LeastSquares, fit_emulators, training_mask
+from hemolib.identifiability import EmulatedDesign
 from hemolib.polynomials import TensorBasis, legendre
 
 
@@ -168,3 +169,29 @@ def test_fit_emulators_and_filter(small_dataset):
     expected = ds.ok & (np.ptp(mpa, axis=1) >= 6) & (mpa.max(axis=1) <= 100)
     np.testing.assert_array_equal(training_mask(tree), expected)
     np.testing.assert_array_equal(training_mask(tree, None), ds.ok)
+
+
+def test_too_few_samples_names_degree_and_samples_needed():
+    space = parameter_space("structured-tree")  # degree 2 in 7 parameters: 36 coefficients
+    x = space.sample(37, seed=0)
+    y = space.to_theta(x)[:, :3]
+    with pytest.raises(DatasetError, match="^36 training samples cannot determine the 36 PCE "
+                                           "coefficients of degree 2 in 7 parameters: degree 2 "
+                                           "needs at least 37 samples; "):
+        PCAPCE(space, n_components=1, degree=2).fit(x[:36], y[:36])
+    assert PCAPCE(space, n_components=1, degree=2).fit(x, y).n_train_ == 37  # as many as it named
+
+
+def test_unknown_quantity_and_missing_emulator(small_dataset):
+    with pytest.raises(DatasetError, match="^'X9' is not a quantity of interest; the quantities "
+                                           "are P1, P2, P3, Q1, Q2, Q3, A1, A2, A3 "):
+        fit_emulators(small_dataset, outputs=("P1", "X9"), degree=1)
+    emulators = fit_emulators(small_dataset, outputs=("P1", "Q3"), degree=1)
+    for outputs in (["X9"], ["X9", "Q2"]):  # an unknown name is reported before a missing one
+        with pytest.raises(DatasetError, match="not a quantit"):
+            EmulatedDesign(emulators, outputs)
+    with pytest.raises(DatasetError, match="^no emulator for Q2: the emulators are of P1, Q3; "):
+        EmulatedDesign(emulators, ["P1", "Q2"])
+    with pytest.raises(DatasetError, match="^no emulator for Q2: "):
+        emulators.predict(small_dataset.params[:2], ["Q2"])
+    assert list(emulators.predict(small_dataset.params[:2], ["Q3"])) == ["Q3"]

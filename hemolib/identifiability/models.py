@@ -46,11 +46,7 @@ class EmulatedDesign:
     """
 
     def __init__(self, emulators: EmulatorSet, outputs: Sequence[str]) -> None:
-        missing = [q for q in outputs if q not in emulators]
-        if missing:
-            raise HemolibError(f"no emulator for {missing}; fit_emulators(..., outputs=...) must "
-                               "include every output of the design")
-        self.outputs = tuple(outputs)
+        self.outputs = tuple(emulators.select(outputs))
         self.space = emulators.space
         self.dim = self.space.dim
         box = self.space.theta_bounds
