@@ -273,21 +273,23 @@ class EmulatorSet(Mapping):
     ----------
     space : ParameterSpace
         The parameter space.
-    n_train : int
-        Training samples used.
     training_filter : str or None
-        The filter applied.
+        The filter the training samples passed (see :func:`training_mask`).
     """
 
-    def __init__(self, space: ParameterSpace, emulators: dict[str, PCAPCE], n_train: int,
-                 training_filter: str | None) -> None:
+    def __init__(self, space: ParameterSpace, emulators: dict[str, PCAPCE],
+                 training_filter: str | None = None) -> None:
         self.space = space
         self._emulators = dict(emulators)
-        self.n_train = n_train
         self.training_filter = training_filter
-        first = next(iter(self._emulators.values()))
-        self._basis = first._basis()
+        self._first = next(iter(self._emulators.values()))
+        self._basis = self._first._basis()
         self._stacks: dict[tuple[str, ...], np.ndarray] = {}
+
+    @property
+    def n_train(self) -> int:
+        """Training samples the emulators were fitted to."""
+        return self._first.n_train_
 
     @property
     def basis(self) -> TensorBasis:
@@ -385,7 +387,7 @@ def fit_emulator_set(space: ParameterSpace, params: np.ndarray, series: Mapping[
     solver = LeastSquares(psi)
     emulators = {qoi: PCAPCE(space, n_components, degree)._fit_basis(psi, np.asarray(y, float), solver)
                  for qoi, y in series.items()}
-    return EmulatorSet(space, emulators, int(np.asarray(params).shape[0]), training_filter)
+    return EmulatorSet(space, emulators, training_filter)
 
 
 def emulator_config(train_path, outputs: Sequence[str] = DEFAULT_OUTPUTS,

@@ -59,7 +59,7 @@ def exact_emulators():
     x = space.sample(400, seed=1)
     series = exact_series(space, x)
     ems = {q: PCAPCE(space, 5, 3).fit(x, series[q]) for q in OUTPUTS}
-    return space, EmulatorSet(space, ems, 400, None)
+    return space, EmulatorSet(space, ems)
 
 
 def test_held_out_covariance_recovers_a_known_smooth_error(exact_emulators):

@@ -320,7 +320,7 @@ def emulated():
         "A3": 4 + 0.1 * u[:, 5:6] * t,
     }
     ems = {q: PCAPCE(space, 5, 3).fit(x, y) for q, y in series.items()}
-    return space, EmulatorSet(space, ems, 600, None)
+    return space, EmulatorSet(space, ems)
 
 
 def test_design_model_matches_emulators(emulated):

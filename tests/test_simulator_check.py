@@ -23,7 +23,7 @@ def study():
               "Q3": 30 + 3 * u[:, 5:6] * np.cos(2 * t) + u[:, 0:1] * t}
     series["A2"] = series["Q2"] / 10
     series["A3"] = series["Q3"] / 10
-    ems = EmulatorSet(space, {q: PCAPCE(space, 5, 2).fit(x, y) for q, y in series.items()}, 300, None)
+    ems = EmulatorSet(space, {q: PCAPCE(space, 5, 2).fit(x, y) for q, y in series.items()})
     truth = space.sample(1, seed=9)
     data = {q: v[0] for q, v in ems.predict(truth).items()}
     results = run_study(ems, data, designs=("D1", "D3"), subsets={"d": ("k1", "k2", "rmin", "beta")},
