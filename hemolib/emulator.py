@@ -148,12 +148,13 @@ class PCAPCE(BaseEstimator):
         self.components_ = vt[:q]
         self.explained_variance_ratio_ = sing[:q] ** 2 / np.sum(sing**2)
         self.output_variance_ = Y.var(axis=0, ddof=1)
-        scores = centred @ self.components_.T
-        self.score_variance_ = scores.var(axis=0, ddof=1)
+        scores = centred @ self.components_.T  # centred: zero mean over the samples
+        square_sums = np.sum(scores**2, axis=0)
+        self.score_variance_ = square_sums / (n - 1)
         solver = solver or LeastSquares(psi)
         coef, loo = solver.solve(scores)
         self.coefficients_ = coef.T
-        self.loo_error_ = np.sum(loo**2, axis=0) / np.sum((scores - scores.mean(axis=0)) ** 2, axis=0)
+        self.loo_error_ = np.sum(loo**2, axis=0) / square_sums
         self.multi_indices_ = self._basis().indices
         self.n_train_ = n
         return self
