@@ -22,6 +22,10 @@ from .errors import DatasetError
 from .parameters import ParameterSpace, parameter_space
 
 QUANTITIES = ("pressure", "flow", "area")
+OUTCOMES = (*QUANTITIES, "ok", "error", "cycles", "seconds")
+"""The :class:`Dataset` fields simulations produce, one row per sample (an ensemble's chunks)."""
+SAMPLE_FIELDS = ("params", *OUTCOMES)
+"""Every :class:`Dataset` field with one row per sample."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,8 +94,7 @@ class Dataset:
 
     def subset(self, mask: np.ndarray) -> "Dataset":
         """The samples selected by a boolean mask or index array."""
-        arrays = {name: getattr(self, name)[mask] for name in
-                  ("params", "pressure", "flow", "area", "ok", "error", "cycles", "seconds")}
+        arrays = {name: getattr(self, name)[mask] for name in SAMPLE_FIELDS}
         return Dataset(self.model, param_names=self.param_names, t=self.t,
                        manifest=dict(self.manifest), **arrays)
 
@@ -99,10 +102,9 @@ class Dataset:
         """Write ``path`` (npz) and its manifest (``.json`` beside it), both atomically."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {"model": np.array(self.model), "params": self.params,
-                  "param_names": np.array(self.param_names), "t": self.t, "ok": self.ok,
-                  "error": self.error.astype(str), "cycles": self.cycles, "seconds": self.seconds}
-        arrays.update({q: getattr(self, q) for q in QUANTITIES})
+        arrays = {name: getattr(self, name) for name in SAMPLE_FIELDS}
+        arrays.update(model=np.array(self.model), param_names=np.array(self.param_names), t=self.t,
+                      error=self.error.astype(str))
         atomic_savez(path, **arrays)
         manifest = dict(self.manifest) | {"model": self.model, "n_samples": len(self),
                                           "n_failed": self.n_failed, "sha256": sha256(path)}
@@ -151,12 +153,9 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
             arrays = {k: data[k] for k in data.files}
     except (OSError, ValueError) as exc:
         raise DatasetError(f"cannot read {str(path)!r}: {exc}") from exc
-    return Dataset(
-        model=str(arrays["model"]), params=arrays["params"],
-        param_names=tuple(str(n) for n in arrays["param_names"]),
-        pressure=arrays["pressure"], flow=arrays["flow"], area=arrays["area"], t=arrays["t"],
-        ok=arrays["ok"], error=arrays["error"], cycles=arrays["cycles"], seconds=arrays["seconds"],
-        manifest=manifest)
+    return Dataset(model=str(arrays["model"]),
+                   param_names=tuple(str(n) for n in arrays["param_names"]), t=arrays["t"],
+                   manifest=manifest, **{name: arrays[name] for name in SAMPLE_FIELDS})
 
 
 def sha256(path: str | os.PathLike) -> str:

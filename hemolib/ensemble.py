@@ -36,7 +36,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from . import __version__
-from .datasets import QUANTITIES, Dataset, atomic_save, atomic_savez, atomic_write_text, git_commit
+from .datasets import (OUTCOMES, QUANTITIES, Dataset, atomic_save, atomic_savez, atomic_write_text,
+                       git_commit)
 from .errors import DatasetError, HemolibError
 from .parameters import check_model, parameter_space
 from .simulator import SolverSettings, preset, simulate
@@ -256,8 +257,7 @@ def assemble(store: str | os.PathLike, n_chunks: int | None = None) -> Dataset:
     for i in range(n_chunks):
         with np.load(_chunk_path(store, i)) as data:
             parts.append({k: data[k] for k in data.files})
-    merged = {k: np.concatenate([p[k] for p in parts]) for k in
-              ("pressure", "flow", "area", "ok", "error", "cycles", "seconds")}
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in OUTCOMES}
     settings = SolverSettings.from_dict(record["settings"])
     t = settings.output_times[condensed_slice(settings.outputs_per_period)]
     space = parameter_space(record["model"])

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from hemolib import DatasetError, parameter_space
-from hemolib.datasets import load_dataset
+from hemolib.datasets import SAMPLE_FIELDS, Dataset, load_dataset
 from hemolib.ensemble import run_ensemble
 from hemolib.simulator.settings import preset
 
@@ -155,6 +155,7 @@ def test_saved_dataset_round_trip_and_corruption(tmp_path, uninterrupted):
     path = uninterrupted.save(tmp_path / "train.npz")
     loaded = load_dataset(path)
     assert_same(loaded, uninterrupted)
+    np.testing.assert_array_equal(loaded.seconds, uninterrupted.seconds)
     assert loaded.manifest["n_samples"] == 16
     np.testing.assert_array_equal(loaded.series("Q3"), uninterrupted.flow[:, 2])
     data = bytearray(path.read_bytes())
@@ -164,6 +165,14 @@ def test_saved_dataset_round_trip_and_corruption(tmp_path, uninterrupted):
         load_dataset(path)
     with pytest.raises(DatasetError, match="no data set"):
         load_dataset(tmp_path / "missing.npz")
+
+
+def test_sample_fields_are_the_rows_of_a_dataset(uninterrupted):
+    fields = {f.name for f in dataclasses.fields(Dataset)}
+    assert set(SAMPLE_FIELDS) == fields - {"model", "param_names", "t", "manifest"}
+    part = uninterrupted.subset(np.arange(3, 7))
+    for name in SAMPLE_FIELDS:
+        np.testing.assert_array_equal(getattr(part, name), getattr(uninterrupted, name)[3:7])
 
 
 def test_bad_table_shape(tmp_path):
