@@ -35,6 +35,30 @@ from .polynomials import TensorBasis
 DEFAULT_OUTPUTS = ("P1", "Q2", "Q3", "A2", "A3")
 ALL_OUTPUTS = tuple(f"{q}{v}" for q in "PQA" for v in "123")
 
+
+def check_outputs(outputs: Sequence[str], emulated: Sequence[str] = ALL_OUTPUTS) -> None:
+    """Check that every name of ``outputs`` is a quantity of interest in ``emulated``.
+
+    Raises
+    ------
+    DatasetError
+        If a name is not a quantity of interest (the message lists those
+        there are), or a quantity is not in ``emulated`` (the message lists
+        those that are).
+    """
+    unknown = [q for q in outputs if q not in ALL_OUTPUTS]
+    if unknown:
+        what = "is not a quantity" if len(unknown) == 1 else "are not quantities"
+        raise DatasetError(f"{', '.join(map(repr, unknown))} {what} of interest; the quantities "
+                           f"are {', '.join(ALL_OUTPUTS)} (P pressure, Q flow, A area; "
+                           "1 MPA, 2 LPA, 3 RPA)")
+    missing = [q for q in outputs if q not in emulated]
+    if missing:
+        raise DatasetError(f"no emulator for {', '.join(missing)}: the emulators are of "
+                           f"{', '.join(emulated)}; fit_emulators(..., outputs=...) must include "
+                           "every output needed")
+
+
 PULSE_PRESSURE_MIN = 6.0
 """Training filter of the structured tree: minimum MPA midpoint pulse pressure [mmHg]."""
 PRESSURE_MAX = 100.0
@@ -109,8 +133,10 @@ class PCAPCE(BaseEstimator):
         if not np.all(np.isfinite(Y)):
             raise DatasetError("Y holds non-finite values; drop failed samples before fitting")
         if n <= k:
-            raise DatasetError(f"{n} training samples cannot determine {k} PCE coefficients; "
-                               "use more samples or a lower degree")
+            raise DatasetError(
+                f"{n} training samples cannot determine the {k} PCE coefficients of degree "
+                f"{self.degree} in {self.space.dim} parameters: degree {self.degree} needs at least "
+                f"{k + 1} samples; use more samples or a lower degree")
         if not 1 <= self.n_components <= min(Y.shape):
             raise DatasetError(f"n_components = {self.n_components} must be in 1..{min(Y.shape)}")
         self.mean_ = Y.mean(axis=0)
@@ -122,12 +148,13 @@ class PCAPCE(BaseEstimator):
         self.components_ = vt[:q]
         self.explained_variance_ratio_ = sing[:q] ** 2 / np.sum(sing**2)
         self.output_variance_ = Y.var(axis=0, ddof=1)
-        scores = centred @ self.components_.T
-        self.score_variance_ = scores.var(axis=0, ddof=1)
+        scores = centred @ self.components_.T  # centred: zero mean over the samples
+        square_sums = np.sum(scores**2, axis=0)
+        self.score_variance_ = square_sums / (n - 1)
         solver = solver or LeastSquares(psi)
         coef, loo = solver.solve(scores)
         self.coefficients_ = coef.T
-        self.loo_error_ = np.sum(loo**2, axis=0) / np.sum((scores - scores.mean(axis=0)) ** 2, axis=0)
+        self.loo_error_ = np.sum(loo**2, axis=0) / square_sums
         self.multi_indices_ = self._basis().indices
         self.n_train_ = n
         return self
@@ -247,21 +274,23 @@ class EmulatorSet(Mapping):
     ----------
     space : ParameterSpace
         The parameter space.
-    n_train : int
-        Training samples used.
     training_filter : str or None
-        The filter applied.
+        The filter the training samples passed (see :func:`training_mask`).
     """
 
-    def __init__(self, space: ParameterSpace, emulators: dict[str, PCAPCE], n_train: int,
-                 training_filter: str | None) -> None:
+    def __init__(self, space: ParameterSpace, emulators: dict[str, PCAPCE],
+                 training_filter: str | None = None) -> None:
         self.space = space
         self._emulators = dict(emulators)
-        self.n_train = n_train
         self.training_filter = training_filter
-        first = next(iter(self._emulators.values()))
-        self._basis = first._basis()
+        self._first = next(iter(self._emulators.values()))
+        self._basis = self._first._basis()
         self._stacks: dict[tuple[str, ...], np.ndarray] = {}
+
+    @property
+    def n_train(self) -> int:
+        """Training samples the emulators were fitted to."""
+        return self._first.n_train_
 
     @property
     def basis(self) -> TensorBasis:
@@ -277,9 +306,15 @@ class EmulatorSet(Mapping):
     def __len__(self) -> int:
         return len(self._emulators)
 
+    def select(self, outputs: Sequence[str] | None = None) -> list[str]:
+        """The names of ``outputs`` (default: every emulator), checked by :func:`check_outputs`."""
+        names = list(outputs or self)
+        check_outputs(names, tuple(self))
+        return names
+
     def predict(self, params: np.ndarray, outputs: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         """{qoi: (n, T)} series at parameters (n, P), from one pass over the basis."""
-        names = list(outputs or self)
+        names = self.select(outputs)
         scores = self._basis.project(self.space.to_unit(np.atleast_2d(params)),
                                      self._stacked(names))
         return {q: self._emulators[q].series(s)
@@ -288,8 +323,8 @@ class EmulatorSet(Mapping):
     def jacobian(self, params: np.ndarray, outputs: Sequence[str] | None = None
                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Series {qoi: (n, T)} and Jacobians {qoi: (n, T, P)} from one basis evaluation."""
+        names = self.select(outputs)
         psi, grad = self._basis.gradient(self.space.to_unit(np.atleast_2d(params)))
-        names = list(outputs or self)
         values = {q: self._emulators[q].series(psi @ self._emulators[q].coefficients_.T)
                   for q in names}
         jacobians = {q: self._emulators[q].jacobian_from_basis(grad) for q in names}
@@ -320,9 +355,7 @@ def fit_emulators(dataset: Dataset, outputs: Sequence[str] = DEFAULT_OUTPUTS,
     n_components, degree : int
         Passed to :class:`PCAPCE`.
     """
-    unknown = [q for q in outputs if q not in ALL_OUTPUTS]
-    if unknown:
-        raise DatasetError(f"unknown outputs {unknown}; choose from {ALL_OUTPUTS}")
+    check_outputs(outputs)
     mask = training_mask(dataset, training_filter)
     series = {}
     for qoi in outputs:
@@ -355,7 +388,7 @@ def fit_emulator_set(space: ParameterSpace, params: np.ndarray, series: Mapping[
     solver = LeastSquares(psi)
     emulators = {qoi: PCAPCE(space, n_components, degree)._fit_basis(psi, np.asarray(y, float), solver)
                  for qoi, y in series.items()}
-    return EmulatorSet(space, emulators, int(np.asarray(params).shape[0]), training_filter)
+    return EmulatorSet(space, emulators, training_filter)
 
 
 def emulator_config(train_path, outputs: Sequence[str] = DEFAULT_OUTPUTS,
@@ -422,7 +455,7 @@ def msre(emulators: EmulatorSet, dataset: Dataset, outputs: Sequence[str] | None
         {qoi: (n_ok,) errors} over the successful samples of ``dataset``.
     """
     ok = dataset.ok
-    names = list(outputs or emulators)
+    names = emulators.select(outputs)
     predicted = emulators.predict(dataset.params[ok], names)
     errors = {}
     for qoi in names:
