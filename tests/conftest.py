@@ -42,13 +42,11 @@ def reference_inflow(reference_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def small_dataset(tmp_path_factory):
     """A small Windkessel ensemble on a coarse grid (fast), shared by several test modules."""
-    import dataclasses
+    from helpers import coarse_windkessel
 
     from hemolib import parameter_space
     from hemolib.ensemble import run_ensemble
-    from hemolib.simulator.settings import preset
 
-    coarse = dataclasses.replace(preset("windkessel"), points_per_cm=5.0, steps_per_period=4096)
     params = parameter_space("windkessel").sample(80, seed=21)
     return run_ensemble("windkessel", params, store=tmp_path_factory.mktemp("small") / "store",
-                        settings=coarse, workers=2, progress=False)
+                        settings=coarse_windkessel(), workers=2, progress=False)

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+
+from hemolib.simulator.settings import SolverSettings, preset
 
 
 def relative_error(mine: np.ndarray, reference: np.ndarray) -> float:
@@ -19,3 +23,11 @@ def load_reference(folder, name: str) -> dict[str, np.ndarray]:
     """A reference npz file as a dict of arrays."""
     with np.load(folder / name) as data:
         return {k: data[k] for k in data.files}
+
+
+def coarse_windkessel(**changes) -> SolverSettings:
+    """The Windkessel preset on a coarse grid, 5 points per cm and 4096 steps per period (half
+    the points and half the steps: the same CFL number), which keeps simulating tests fast;
+    ``changes`` replace further fields."""
+    return dataclasses.replace(preset("windkessel"), points_per_cm=5.0, steps_per_period=4096,
+                               **changes)

@@ -14,13 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import coarse_windkessel
 from hemolib import DatasetError, parameter_space
 from hemolib.datasets import load_dataset
 from hemolib.ensemble import run_ensemble
-from hemolib.simulator.settings import preset
 
-# a coarse grid (half the points, half the steps: same CFL number) keeps these tests fast
-COARSE = dataclasses.replace(preset("windkessel"), points_per_cm=5.0, steps_per_period=4096)
+COARSE = coarse_windkessel()
 ARRAYS = ("params", "pressure", "flow", "area", "ok", "error", "cycles", "t")
 
 
@@ -51,11 +50,10 @@ def test_resume_after_killing_the_run(tmp_path, uninterrupted):
     """SIGKILL the whole run after a few chunks; the second call completes only what is missing."""
     store = tmp_path / "store"
     script = (
-        "import dataclasses, sys\n"
         "from hemolib import parameter_space\n"
         "from hemolib.ensemble import run_ensemble\n"
-        "from hemolib.simulator.settings import preset\n"
-        "s = dataclasses.replace(preset('windkessel'), points_per_cm=5.0, steps_per_period=4096)\n"
+        "from hemolib.simulator.settings import SolverSettings\n"
+        f"s = SolverSettings.from_dict({COARSE.to_dict()!r})\n"
         "p = parameter_space('windkessel').sample(16, seed=11)\n"
         f"run_ensemble('windkessel', p, store={str(store)!r}, settings=s, workers=1, chunk_size=2,"
         " progress=False)\n")

@@ -4,17 +4,15 @@ interval ends, failures."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 from scipy.optimize import brentq, least_squares
 
+from helpers import coarse_windkessel
 from hemolib import parameter_space
 from hemolib.errors import HemolibError, IdentifiabilityError
 from hemolib.identifiability import THRESHOLD, ErrorModel
 from hemolib.identifiability.simulated import SimulatedDesign, pde_profile
-from hemolib.simulator.settings import preset
 
 T = np.linspace(0.0, 2.0, 24)
 
@@ -106,9 +104,7 @@ def test_pde_profile_points_are_conditional_optima():
     truth): no restart of scipy's least_squares from a neighbour's solution finds a point
     lower by more than 0.01."""
     space = parameter_space("windkessel")
-    coarse = dataclasses.replace(preset("windkessel"), points_per_cm=5.0, steps_per_period=4096,
-                                 cycle_tolerance=1e-9)
-    design = SimulatedDesign("windkessel", ("P1",), settings=coarse)
+    design = SimulatedDesign("windkessel", ("P1",), settings=coarse_windkessel(cycle_tolerance=1e-9))
     natural = {"k1": 1e7, "k2": -20.0, "k3": 1.2e5, "Rp1": 2.0, "Rp2": 2.0, "Rd1": 8.0,
                "Rd2": 8.0, "CT1": 0.3, "CT2": 0.3}
     truth = space.to_theta(np.array([natural[n] for n in space.names]))
