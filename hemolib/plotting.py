@@ -324,38 +324,43 @@ def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""
                          pde: dict | None = None, global_emulator: dict | None = None):
     """Emulator (red) profiles, the simulator along their paths (cyan) and, given, the PDE's own
     profiles (black) and the global emulators' profiles of refined designs (dashed red), per
-    design (rows) and parameter (columns).
+    study result (rows: design, subset and fixed values) and parameter (columns).
 
     Parameters
     ----------
     emulator, simulator : dict
-        {design: {parameter index: Profile}}.
+        {result key: {parameter index: Profile}} (keys
+        :attr:`~hemolib.identifiability.StudyResult.key`).
     pde : dict, optional
-        {design: {parameter index: PDEProfile}}.
+        {result key: {parameter index: PDEProfile}}.
     global_emulator : dict, optional
-        {design: {parameter index: Profile}} before refinement; drawn where they differ
+        {result key: {parameter index: Profile}} before refinement; drawn where they differ
         from ``emulator``'s.
     """
     import numpy as np
 
     from .identifiability import THRESHOLD
 
-    designs = list(simulator)
-    indices = sorted(next(iter(simulator.values())))
-    fig, axes = plt.subplots(len(designs), len(indices), figsize=(3 * len(indices), 2.4 * len(designs)),
+    keys = list(simulator)
+    indices = sorted({i for profiles in simulator.values() for i in profiles})
+    fig, axes = plt.subplots(len(keys), len(indices), figsize=(3 * len(indices), 2.4 * len(keys)),
                              squeeze=False)
     curves = [(emulator, "tab:red", "emulator", None), (simulator, "c", "simulator on its path", ".")]
     if pde is not None:
         curves.append((pde, "k", "PDE profile", None))
-    for row, design in enumerate(designs):
+    drawn = np.array([[i in simulator[key] for i in indices] for key in keys])  # free
+    for row, key in enumerate(keys):
         for col, i in enumerate(indices):
             ax = axes[row, col]
+            if not drawn[row, col]:
+                ax.set_visible(False)
+                continue
             for profiles, colour, label, marker in curves:
-                prof = profiles[design][i]
+                prof = profiles[key][i]
                 ax.plot(_natural(space, i, prof.grid), prof.nll - prof.nll_min, color=colour,
                         label=label, marker=marker, ms=3, lw=1.2)
-            before = (global_emulator or {}).get(design, {}).get(i)
-            after = emulator[design][i]
+            before = (global_emulator or {}).get(key, {}).get(i)
+            after = emulator[key][i]
             if before is not None and not (np.array_equal(before.grid, after.grid)
                                            and np.array_equal(before.nll, after.nll, equal_nan=True)):
                 ax.plot(_natural(space, i, before.grid), before.nll - before.nll_min,
@@ -363,15 +368,16 @@ def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""
             ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--", label="95 % threshold")
             ax.set_ylim(-0.2, 4 * THRESHOLD)
             format_parameter_axis(ax, space, i)
-            if row != len(designs) - 1:
+            if drawn[row + 1:, col].any():  # the panel below names the parameter
                 ax.set_xlabel("")
-            if col == 0:
-                ax.set_ylabel(f"{design}: -LL - min")
+            if not drawn[row, :col].any():
+                ax.set_ylabel(f"{key}\n-LL - min")
     labelled = {}
     for ax in axes.flat:  # every curve drawn anywhere, once
         for handle, label in zip(*ax.get_legend_handles_labels()):
             labelled.setdefault(label, handle)
-    axes[0, 0].legend(labelled.values(), labelled.keys(), fontsize="x-small")
+    axes.flat[int(np.argmax(drawn.flat))].legend(labelled.values(), labelled.keys(),
+                                                 fontsize="x-small")
     fig.suptitle(title)
     fig.tight_layout()
     return fig

@@ -17,7 +17,7 @@ import numpy as np
 
 from .emulator import DEFAULT_OUTPUTS
 from .identifiability import (ErrorModel, MeasurementNoise, Profile, StudyResult, design_outputs,
-                              interval_from_path)
+                              interval_from_path, keyed)
 
 
 def profile_points(results: Sequence[StudyResult], stride: int = 1) -> np.ndarray:
@@ -42,7 +42,7 @@ def reevaluate(results: Sequence[StudyResult], space, data: dict,
     Parameters
     ----------
     results : sequence of StudyResult
-        Emulator profiles (one per design) of one data set.
+        Emulator profiles of one data set (any designs and subsets).
     space : ParameterSpace
         Converts theta' to natural units for the simulator.
     data : dict
@@ -59,15 +59,17 @@ def reevaluate(results: Sequence[StudyResult], space, data: dict,
     Returns
     -------
     dict
-        {design: {parameter index: Profile}} with the simulated -LL (NaN where
-        the simulation failed) at the kept points; the MLE's -LL is the
-        simulated one at the emulator fit.
+        {result key (:attr:`~hemolib.identifiability.StudyResult.key`): {parameter
+        index: Profile}} with the simulated -LL (NaN where the simulation
+        failed) at the kept points; the MLE's -LL is the simulated one at the
+        emulator fit.
     """
-    points = profile_points(results, stride)
+    results = keyed(results)
+    points = profile_points(list(results.values()), stride)
     simulated = simulate_table(space.from_theta(points))
     lookup = {row.tobytes(): i for i, row in enumerate(points)}
     out = {}
-    for result in results:
+    for key, result in results.items():
         outputs = design_outputs(result.design)
         y = np.concatenate([data[q] for q in outputs])
         whitening = ErrorModel(measurement).whitening(outputs, [data[q] for q in outputs])
@@ -82,7 +84,7 @@ def reevaluate(results: Sequence[StudyResult], space, data: dict,
             sim = Profile(index, prof.grid[keep], nll, prof.theta[keep], prof.status[keep],
                           prof.mle, nll_fit, result.fit.theta, prof.range)
             profiles[index] = replace(sim, interval=interval_from_path(sim))
-        out[result.design] = profiles
+        out[key] = profiles
     return out
 
 
@@ -109,21 +111,22 @@ def compare(emulator: dict, simulator: dict, space, pde: dict | None = None,
     Parameters
     ----------
     emulator, simulator : dict
-        {design: {index: Profile}} (the simulator's from :func:`reevaluate`).
+        {result key: {index: Profile}} (the simulator's from :func:`reevaluate`;
+        keys :attr:`~hemolib.identifiability.StudyResult.key`).
     pde : dict, optional
-        {design: {index: PDEProfile}}, the simulator's own profiles
+        {result key: {index: PDEProfile}}, the simulator's own profiles
         (:func:`~hemolib.identifiability.simulated.pde_profiles`).
     end_tolerance : float
         A closed emulator end agrees with the PDE's when within this fraction of
         the PDE interval's width.
     global_emulator : dict, optional
-        {design: {index: Profile}} of the global emulators, when ``emulator``
+        {result key: {index: Profile}} of the global emulators, when ``emulator``
         holds refined ones (:mod:`~hemolib.identifiability.refinement`).
 
     Returns
     -------
     dict
-        {design: {param: {"emulator_ci", "simulator_ci", "emulator_class",
+        {result key: {param: {"emulator_ci", "simulator_ci", "emulator_class",
         "simulator_class", "agree", "max_abs_diff_dnll"}}}, intervals in natural
         units; with ``pde`` also "pde_ci", "pde_class", "agree_pde" (emulator
         and PDE classes) and "ends_within" (per end: whether both are closed
@@ -132,10 +135,10 @@ def compare(emulator: dict, simulator: dict, space, pde: dict | None = None,
         "agree_pde_global" with ``pde``).
     """
     out = {}
-    for design, profiles in simulator.items():
-        out[design] = {}
+    for key, profiles in simulator.items():
+        out[key] = {}
         for index, sim in profiles.items():
-            emu = emulator[design][index]
+            emu = emulator[key][index]
             e_int, s_int = emu.interval, sim.interval
             log = space.log_scaled[index]
 
@@ -154,9 +157,9 @@ def compare(emulator: dict, simulator: dict, space, pde: dict | None = None,
                 "agree": e_int.classification == s_int.classification,
                 "max_abs_diff_dnll": float(np.max(np.abs(diff))) if diff.size else None}
             if pde is not None:
-                p_int = pde[design][index].interval
+                p_int = pde[key][index].interval
                 width = (p_int.upper - p_int.lower if None not in (p_int.lower, p_int.upper)
-                         else pde[design][index].grid[-1] - pde[design][index].grid[0])
+                         else pde[key][index].grid[-1] - pde[key][index].grid[0])
                 ends = [None if None in (e, p) else bool(abs(e - p) <= end_tolerance * width)
                         for e, p in ((e_int.lower, p_int.lower), (e_int.upper, p_int.upper))]
                 entry.update({"pde_ci": [natural(p_int.lower), natural(p_int.upper)],
@@ -164,10 +167,10 @@ def compare(emulator: dict, simulator: dict, space, pde: dict | None = None,
                               "agree_pde": e_int.classification == p_int.classification,
                               "ends_within": ends})
             if global_emulator is not None:
-                g_int = global_emulator[design][index].interval
+                g_int = global_emulator[key][index].interval
                 entry.update({"global_ci": [natural(g_int.lower), natural(g_int.upper)],
                               "global_class": g_int.classification})
                 if pde is not None:
                     entry["agree_pde_global"] = g_int.classification == entry["pde_class"]
-            out[design][space.names[index]] = entry
+            out[key][space.names[index]] = entry
     return out

@@ -40,8 +40,8 @@ from .profiles import (CLASSES, RANGES, THRESHOLD, Interval, ProblemProfiles, Pr
 from .quality import ProfileCheck, check_profile, find_jumps
 from .refinement import Refinement, refine_studies, region_around
 from .simulated import PDEProfile, SimulatedDesign, pde_profile, pde_profiles
-from .study import (SUBSETS, StudyResult, check_studies, default_datasets, load_local, load_studies,
-                    profile_datasets, rank_warning, read_meta, run_studies, run_study,
+from .study import (SUBSETS, StudyResult, check_studies, default_datasets, keyed, load_local,
+                    load_studies, profile_datasets, rank_warning, read_meta, run_studies, run_study,
                     save_studies, study_window, summary_rows, test_data, warn_rank)
 
 __all__ = [
@@ -52,7 +52,7 @@ __all__ = [
     "THRESHOLD", "block_weights", "check_profile", "check_studies", "default_datasets",
     "design_errors", "design_outputs", "emulator_residuals", "factor_covariance", "find_jumps",
     "fit_local", "fit_mle", "held_out_covariance", "interval_from_path", "jacobian_rank",
-    "load_local", "load_studies", "mahalanobis_per_dof", "make_problem", "pde_profile",
+    "keyed", "load_local", "load_studies", "mahalanobis_per_dof", "make_problem", "pde_profile",
     "pde_profiles", "profile", "profile_datasets", "profile_problem", "profile_range",
     "rank_warning", "read_meta", "refine", "refine_studies", "region_around",
     "residual_covariance", "restrict_profile", "run_studies", "run_study", "save_studies",

@@ -29,6 +29,7 @@ from ..errors import HemolibError, IdentifiabilityError
 from ..parameters import parameter_space
 from ..simulator import preset, simulate
 from .profiles import THRESHOLD, Interval, interval_on_points
+from .study import keyed
 
 PDE_CYCLE_TOLERANCE = 1e-9
 """Periodicity tolerance of the PDE profiles' simulations (the fast preset's is 1e-5)."""
@@ -366,7 +367,7 @@ def pde_profiles(results, data: dict, measurement=None, n_points: int = 25, sett
     Parameters
     ----------
     results : sequence of StudyResult
-        Emulator profiles with their problems (one data set; any designs).
+        Emulator profiles with their problems (one data set; any designs and subsets).
     data : dict
         {qoi: (32,) series} the profiles were fitted to.
     measurement : MeasurementNoise, optional
@@ -387,7 +388,8 @@ def pde_profiles(results, data: dict, measurement=None, n_points: int = 25, sett
     Returns
     -------
     dict
-        {design: {parameter index: PDEProfile}}.
+        {result key (:attr:`~hemolib.identifiability.StudyResult.key`): {parameter index:
+        PDEProfile}}.
     """
     from tqdm.auto import tqdm
 
@@ -395,7 +397,7 @@ def pde_profiles(results, data: dict, measurement=None, n_points: int = 25, sett
 
     errors = ErrorModel(measurement or MeasurementNoise())
     tasks, keys = [], []
-    for result in results:
+    for key, result in keyed(results).items():
         if result.problem is None:
             raise IdentifiabilityError("PDE profiles start from the emulator problems; load the "
                                        "studies with their emulators")
@@ -410,12 +412,12 @@ def pde_profiles(results, data: dict, measurement=None, n_points: int = 25, sett
             path[:, index] = grid
             tasks.append((simulator, model.space.model, model.outputs, settings, np.concatenate(blocks),
                           whitening, result.problem.free, index, grid, path))
-            keys.append((result.design, index))
+            keys.append((key, index))
     mapper = map if executor is None else executor.map
     out: dict = {}
     bar = tqdm(total=len(tasks), disable=not progress, desc="PDE profiles", unit="profile")
-    for (design, index), found in zip(keys, mapper(_pde_task, tasks)):
-        out.setdefault(design, {})[index] = found
+    for (key, index), found in zip(keys, mapper(_pde_task, tasks)):
+        out.setdefault(key, {})[index] = found
         bar.update()
     bar.close()
     return out

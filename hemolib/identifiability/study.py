@@ -78,6 +78,30 @@ class StudyResult:
         """{parameter index: Interval}."""
         return {i: p.interval for i, p in self.profiles.items()}
 
+    @property
+    def key(self) -> str:
+        """``"design/subset/fixed_at"``, e.g. ``"D3/c/truth"``: what tells the results of one
+        data set apart."""
+        return f"{self.design}/{self.subset}/{self.fixed_at}"
+
+
+def keyed(results: Sequence[StudyResult]) -> dict[str, StudyResult]:
+    """{:attr:`StudyResult.key`: result} of the results of one data set.
+
+    Raises
+    ------
+    IdentifiabilityError
+        If two results share a key (results of different studies, e.g. two
+        likelihoods, mixed).
+    """
+    out: dict[str, StudyResult] = {}
+    for result in results:
+        if result.key in out:
+            raise IdentifiabilityError(f"two results are both {result.key!r}; pass the results "
+                                       "of one study of one data set")
+        out[result.key] = result
+    return out
+
 
 def rank_warning(n_free: int, max_rank: int, design: str) -> str | None:
     """A message when a design cannot constrain all free parameters, else None."""
@@ -413,7 +437,7 @@ def save_studies(path, studies: dict, space, config: dict | None = None,
     entries = []
     for row, results in studies.items():
         for result in results:
-            key = f"{row}/{result.design}/{result.subset}/{result.fixed_at}"
+            key = f"{row}/{result.key}"
             arrays[f"{key}/fit/theta"] = result.fit.theta
             arrays[f"{key}/fit/starts"] = result.fit.starts
             if result.problem is not None:
