@@ -2,9 +2,10 @@
 
 Every notebook in ``notebooks/`` is named ``NN_name.ipynb`` and has a cell
 tagged ``parameters``. :func:`run_pipeline` executes the selected ones in
-order into ``results/NN_name/`` (executed notebook, figures, summary.json).
-Quick mode passes the small settings of :data:`QUICK` so that the whole
-pipeline runs in minutes (used by the tests and CI).
+order into ``results/NN_name/`` (executed notebook, figures, summary.json);
+a notebook that reads earlier notebooks' results declares the parameter naming
+them in :data:`READS`. Quick mode passes the small settings of :data:`QUICK`
+so that the whole pipeline runs in minutes (used by the tests and CI).
 """
 
 from __future__ import annotations
@@ -32,6 +33,13 @@ QUICK: dict[str, dict] = {
 }
 """Parameter overrides of quick mode, per notebook."""
 
+READS: dict[str, dict[str, tuple[str, ...]]] = {
+    "05_simulator_check": {"profiles_dir": ("03_windkessel_profiles", "04_structured_tree_profiles")},
+}
+"""Earlier results a notebook reads: {notebook: {parameter: notebooks whose results it reads}}.
+The pipeline sets each such parameter to the results root, below which those notebooks wrote
+their folders."""
+
 
 def notebooks(folder: Path = NOTEBOOKS) -> list[Path]:
     """The pipeline's notebooks in execution order."""
@@ -50,6 +58,34 @@ def select(only: Iterable[str] | None, folder: Path = NOTEBOOKS) -> list[Path]:
         names = ", ".join(p.stem for p in available)
         raise SystemExit(f"unknown notebook(s) {', '.join(unknown)}; available: {names}")
     return chosen
+
+
+def notebook_parameters(path: Path, results: Path = RESULTS, quick: bool = False) -> dict:
+    """The papermill parameters of one notebook.
+
+    Parameters
+    ----------
+    path : Path
+        The notebook ``NN_name.ipynb``.
+    results : Path
+        Output root of the pipeline.
+    quick : bool
+        Add the small settings of :data:`QUICK`.
+
+    Returns
+    -------
+    dict
+        ``output_dir`` (``results/NN_name``) and ``data_dir``, absolute so that
+        the executed copies also run from ``results/`` (nbval); the results
+        root for each parameter :data:`READS` declares; in quick mode the
+        overrides of :data:`QUICK`.
+    """
+    root = results.resolve()
+    parameters = {"output_dir": str(root / path.stem), "data_dir": str(DATA)}
+    parameters.update({name: str(root) for name in READS.get(path.stem, {})})
+    if quick:
+        parameters.update(QUICK.get(path.stem, {}))
+    return parameters
 
 
 def run_pipeline(only: Iterable[str] | None = None, quick: bool = False,
@@ -71,14 +107,9 @@ def run_pipeline(only: Iterable[str] | None = None, quick: bool = False,
 
     executed = []
     for path in select(only, folder):
-        out_dir = (results / path.stem).resolve()
+        parameters = notebook_parameters(path, results, quick)
+        out_dir = Path(parameters["output_dir"])
         out_dir.mkdir(parents=True, exist_ok=True)
-        # absolute paths, so that the executed copies also run from results/ (nbval)
-        parameters = {"output_dir": str(out_dir), "data_dir": str(DATA)}
-        if path.stem.startswith("05"):
-            parameters["profiles_dir"] = str(results.resolve())
-        if quick:
-            parameters.update(QUICK.get(path.stem, {}))
         start = time.perf_counter()
         print(f"running {path.name}{' (quick)' if quick else ''} -> {out_dir}", flush=True)
         papermill.execute_notebook(str(path), str(out_dir / path.name), parameters=parameters,

@@ -1,11 +1,17 @@
-"""The analysis notebooks: ordered, parameterised, stored without outputs; the pipeline selects them."""
+"""The analysis notebooks: ordered, parameterised, stored without outputs; the pipeline selects
+them and gives each its parameters."""
 
 from __future__ import annotations
+
+import sys
+import types
+from pathlib import Path
 
 import nbformat
 import pytest
 
-from hemolib.pipeline import NOTEBOOKS, QUICK, notebooks, select
+from hemolib.pipeline import (DATA, NOTEBOOKS, QUICK, READS, notebook_parameters, notebooks,
+                              run_pipeline, select)
 
 EXPECTED = ["01_emulator_accuracy", "02_sensitivity", "03_windkessel_profiles",
             "04_structured_tree_profiles", "05_simulator_check"]
@@ -16,17 +22,66 @@ def test_notebooks_are_numbered_in_order():
 
 
 @pytest.mark.parametrize("name", EXPECTED)
-def test_notebook_has_parameters_and_no_outputs(name):
+def parameter_names(name: str) -> set[str]:
+    """The names assigned in a notebook's cell tagged ``parameters``."""
     nb = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
     tagged = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
     assert len(tagged) == 1
-    assert "output_dir" in tagged[0].source and "data_dir" in tagged[0].source
+    return {line.split("=")[0].strip() for line in tagged[0].source.splitlines() if "=" in line}
+
+
+@pytest.mark.parametrize("name", EXPECTED)
+def test_notebook_has_parameters_and_no_outputs(name):
+    names = parameter_names(name)
+    assert {"output_dir", "data_dir"} <= names
+    nb = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
     for cell in nb.cells:
         if cell.cell_type == "code":
             assert cell.outputs == [] and cell.execution_count is None, "strip the outputs"
-    # quick-mode overrides only name existing parameters
-    names = {line.split("=")[0].strip() for line in tagged[0].source.splitlines() if "=" in line}
+    # quick-mode overrides and declared reads only name existing parameters
     assert set(QUICK.get(name, {})) <= names
+    assert set(READS.get(name, {})) <= names
+    # every other folder parameter is one the pipeline sets: declared, not left at its default
+    folders = {n for n in names if n.endswith("_dir")} - {"output_dir", "data_dir"}
+    assert folders == set(READS.get(name, {}))
+
+
+def test_notebooks_read_only_earlier_results():
+    assert set(READS) <= set(EXPECTED)
+    for reader, reads in READS.items():
+        for sources in reads.values():
+            assert sources and all(EXPECTED.index(s) < EXPECTED.index(reader) for s in sources)
+
+
+@pytest.mark.parametrize("quick", [False, True])
+def test_each_notebook_gets_its_folders_and_the_results_it_reads(tmp_path, quick):
+    """A reader's folder parameter is the root below which its sources write their output."""
+    for path in notebooks():
+        parameters = notebook_parameters(path, tmp_path, quick)
+        assert parameters["output_dir"] == str(tmp_path.resolve() / path.stem)
+        assert parameters["data_dir"] == str(DATA)
+        expected = {"output_dir", "data_dir"} | set(READS.get(path.stem, {}))
+        assert set(parameters) == expected | (set(QUICK.get(path.stem, {})) if quick else set())
+        for parameter, sources in READS.get(path.stem, {}).items():
+            for source in sources:
+                written = notebook_parameters(NOTEBOOKS / f"{source}.ipynb", tmp_path)["output_dir"]
+                assert Path(parameters[parameter]) / source == Path(written)
+
+
+def test_run_pipeline_passes_the_parameters_to_papermill(tmp_path, monkeypatch):
+    calls = []
+    fake = types.ModuleType("papermill")
+    fake.execute_notebook = lambda source, target, parameters, **kwargs: calls.append(
+        (Path(source).stem, target, parameters))
+    monkeypatch.setitem(sys.modules, "papermill", fake)
+    executed = run_pipeline(["03", "05"], quick=True, results=tmp_path)
+    assert [c[0] for c in calls] == [EXPECTED[2], EXPECTED[4]]
+    for (stem, target, parameters), path in zip(calls, executed):
+        assert parameters == notebook_parameters(NOTEBOOKS / f"{stem}.ipynb", tmp_path, True)
+        assert Path(target) == path == tmp_path.resolve() / stem / f"{stem}.ipynb"
+        assert path.parent.is_dir()
+    assert calls[1][2]["profiles_dir"] == str(tmp_path.resolve())
+    assert "profiles_dir" not in calls[0][2]
 
 
 def test_select_by_number_and_name():
