@@ -8,7 +8,10 @@ import matplotlib.pyplot as plt
 
 from .simulator.result import SimulationResult
 
-QUANTITIES = (("pressure", "pressure [mmHg]"), ("flow", "flow [mL/s]"), ("area", "area [cm$^2$]"))
+UNITS = {"pressure": "mmHg", "flow": "mL/s", "area": "cm$^2$"}
+"""Units of the simulated series (:class:`~hemolib.simulator.result.SimulationResult`)."""
+
+QUANTITIES = tuple((key, f"{key} [{unit}]") for key, unit in UNITS.items())
 
 
 def plot_waveforms(results: Sequence[SimulationResult], labels: Sequence[str] | None = None,
@@ -49,13 +52,15 @@ def plot_waveforms(results: Sequence[SimulationResult], labels: Sequence[str] | 
     return fig
 
 
-QOI_LABELS = {"P": "pressure [mmHg]", "Q": "flow [mL/s]", "A": "area [cm$^2$]"}
+QOI_QUANTITIES = {"P": "pressure", "Q": "flow", "A": "area"}
 VESSEL_LABELS = {"1": "MPA", "2": "LPA", "3": "RPA"}
 
 
-def qoi_label(qoi: str) -> str:
-    """``"Q2"`` -> ``"LPA flow [mL/s]"``."""
-    return f"{VESSEL_LABELS[qoi[1]]} {QOI_LABELS[qoi[0]]}"
+def qoi_label(qoi: str, unit: bool = True) -> str:
+    """``"Q2"`` -> ``"LPA flow [mL/s]"`` (``"LPA flow"`` without the unit)."""
+    quantity = QOI_QUANTITIES[qoi[0]]
+    label = f"{VESSEL_LABELS[qoi[1]]} {quantity}"
+    return f"{label} [{UNITS[quantity]}]" if unit else label
 
 
 def plot_error_boxes(panels: dict, ylabel: str = "MSRE"):
@@ -137,23 +142,81 @@ def plot_sobol_bars(results: dict, n_components: int = 3, title: str = ""):
     return fig
 
 
+INDEX_MARKERS = ("o", "s", "^", "v", "D", "P", "X", "*", "<", ">")
+"""Markers of the parameters' curves of point-wise indices (with their colours)."""
+
+
+def draw_pointwise_sobol(ax, result, title: str = "") -> list:
+    """Point-wise indices of one series over the cycle on ``ax``: a colour and a marker per
+    parameter, total indices solid and first-order ones dotted, the markers of the parameters
+    at staggered instants so that curves lying on each other stay apart, and a dashed line at
+    1, the upper bound of exact indices. The y-range is left to the caller
+    (:func:`index_limits`).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        Where to draw.
+    result : SobolResult
+        Point-wise indices (rows over time ``result.t`` [s]).
+    title : str
+        Panel title.
+
+    Returns
+    -------
+    list of matplotlib.lines.Line2D
+        Legend handles: the parameters, then the two line styles and the bound.
+    """
+    from matplotlib.lines import Line2D
+
+    step = max(1, len(result.t) // 6)
+    handles = []
+    for i, name in enumerate(result.names):
+        style = {"color": f"C{i % 10}", "marker": INDEX_MARKERS[i % len(INDEX_MARKERS)],
+                 "ms": 3.5, "lw": 1.3, "alpha": 0.85}
+        ax.plot(result.t, result.total[:, i], ls="-", markevery=(i % step, step), **style)
+        ax.plot(result.t, result.first[:, i], ls=":", markevery=((i + step // 2) % step, step),
+                **style)
+        handles.append(Line2D([], [], ls="-", label=name, **style))
+    ax.axhline(1.0, color="0.3", lw=0.8, ls="--")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("Sobol' index")
+    ax.set_title(title, fontsize="medium")
+    return handles + [Line2D([], [], color="k", ls="-", label="total $S_{T_i}$"),
+                      Line2D([], [], color="k", ls=":", label="first order $S_i$"),
+                      Line2D([], [], color="0.3", ls="--", lw=0.8, label="1 (exact indices' bound)")]
+
+
+def index_limits(results) -> tuple[float, float]:
+    """y-limits showing every index of some results and the bounds 0 and 1, with a margin of
+    5 % of the range (the published point-wise formula can leave [0, 1])."""
+    import numpy as np
+
+    values = np.concatenate([np.ravel(r.first) for r in results] + [np.ravel(r.total) for r in results])
+    low, high = min(0.0, float(np.nanmin(values))), max(1.0, float(np.nanmax(values)))
+    margin = 0.05 * (high - low)
+    return (low - margin if low < 0 else 0.0), high + margin
+
+
 def plot_pointwise_sobol(results: dict, title: str = ""):
-    """Point-wise total (solid) and first-order (dotted) indices over the cycle.
+    """Point-wise total (solid) and first-order (dotted) indices over the cycle, one panel per
+    series, on a common y-range covering every value (see :func:`draw_pointwise_sobol`).
 
     Parameters
     ----------
     results : dict
-        {QoI label: point-wise SobolResult}, one panel each.
+        {QoI label such as ``"P1"``: point-wise SobolResult}, one panel each.
     """
     fig, axes = plt.subplots(1, len(results), figsize=(3.6 * len(results), 3), sharey=True,
                              squeeze=False)
     for ax, (qoi, result) in zip(axes[0], results.items()):
-        result.plot(ax=ax, title=qoi_label(qoi))
-        ax.legend().set_visible(False)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="center right", fontsize="small")
+        handles = draw_pointwise_sobol(ax, result, title=qoi_label(qoi, unit=False))
+    for ax in axes[0, 1:]:
+        ax.set_ylabel("")
+    axes[0, 0].set_ylim(*index_limits(results.values()))
+    fig.legend(handles=handles, loc="center right", fontsize="small")
     fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0, 0.9, 1))
+    fig.tight_layout(rect=(0, 0, 0.84, 1))
     return fig
 
 
@@ -280,9 +343,9 @@ def plot_profiles(results, space, title: str = "", truth=None):
     return fig
 
 
-def plot_profile_predictions(result, design_model, data, index: int, space, output: int = 0):
-    """Emulated series along one profile: every point grey, points inside the interval in
-    colour, the data dashed.
+def plot_profile_predictions(result, design_model, data, index: int, space, t, output: int = 0):
+    """Emulated series along one profile: the points inside the interval coloured by the
+    profiled parameter's value (colour bar), the others grey, the data dashed.
 
     Parameters
     ----------
@@ -291,31 +354,46 @@ def plot_profile_predictions(result, design_model, data, index: int, space, outp
     design_model : EmulatedDesign
         The design's emulator.
     data : numpy.ndarray
-        The design's data vector.
+        The design's data vector (its series concatenated).
+    index : int
+        The profiled parameter (theta').
+    space : ParameterSpace
+        Names, units and natural units of the parameters.
+    t : numpy.ndarray
+        (T,) instants of each series [s].
     output : int
         Which block (series) of the design to draw.
     """
     import numpy as np
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.lines import Line2D
 
     prof, interval = result.profiles[index], result.intervals[index]
     sizes = np.cumsum((0,) + design_model.block_sizes)
     block = slice(sizes[output], sizes[output + 1])
-    fig, ax = plt.subplots(figsize=(4.2, 3))
+    fig, ax = plt.subplots(figsize=(5, 3.2))
     lo = -np.inf if interval.lower is None else interval.lower
     hi = np.inf if interval.upper is None else interval.upper
-    cmap = plt.get_cmap("viridis")
-    for value, theta in zip(prof.grid, prof.theta):
+    values = _natural(space, index, prof.grid)
+    norm = (LogNorm if space.log_scaled[index] else Normalize)(values[0], values[-1])
+    colours = ScalarMappable(norm, plt.get_cmap("viridis"))
+    for grid_value, value, theta in zip(prof.grid, values, prof.theta):
         if not np.all(np.isfinite(theta)):
             continue
-        series = design_model.values(theta)[block]
-        inside = lo <= value <= hi
-        colour = cmap((value - prof.grid[0]) / (prof.grid[-1] - prof.grid[0])) if inside else "0.8"
-        ax.plot(series, color=colour, lw=0.8, zorder=2 if inside else 1)
-    ax.plot(data[block], "k--", lw=1.5, label="data", zorder=3)
-    ax.set_title(f"{design_model.outputs[output]} along the {space.names[index]} profile "
-                 f"({result.design})", fontsize="medium")
-    ax.set_xlabel("sample")
-    ax.legend(fontsize="small")
+        inside = lo <= grid_value <= hi
+        ax.plot(t, design_model.values(theta)[block], color=colours.to_rgba(value) if inside else "0.8",
+                lw=0.8, zorder=2 if inside else 1)
+    ax.plot(t, data[block], "k--", lw=1.5, zorder=3)
+    bar = fig.colorbar(colours, ax=ax)
+    bar.set_label(parameter_label(space, index))
+    qoi = design_model.outputs[output]
+    ax.set_title(f"{qoi} along the {space.names[index]} profile ({result.design})", fontsize="medium")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(qoi_label(qoi))
+    ax.legend(handles=[Line2D([], [], color="k", ls="--", lw=1.5, label="data"),
+                       Line2D([], [], color="0.8", lw=0.8, label="outside the 95 % interval")],
+              fontsize="small")
     fig.tight_layout()
     return fig
 

@@ -59,24 +59,27 @@ class SobolResult:
         return [(self.names[i], float(total[i])) for i in order]
 
     def plot(self, ax=None, title: str = ""):
-        """Bar chart (per component) or lines over time (point-wise) of S_i and S_Ti."""
+        """Bar chart (per component) or lines over time (point-wise, see
+        :func:`hemolib.plotting.draw_pointwise_sobol`) of S_i and S_Ti."""
         import matplotlib.pyplot as plt
+
+        from .plotting import draw_pointwise_sobol, index_limits
 
         if ax is None:
             _, ax = plt.subplots(figsize=(6, 3.2))
         if self.rows == "time":
-            for i, name in enumerate(self.names):
-                line, = ax.plot(self.t, self.total[:, i], label=name)
-                ax.plot(self.t, self.first[:, i], ":", color=line.get_color(), label="_first")
-            ax.set_xlabel("t [s]")
-        else:
-            x = np.arange(len(self.names))
-            width = 0.8 / len(self.first)
-            for q in range(len(self.first)):
-                ax.bar(x + q * width, self.total[q], width, color=f"C{q}", label=f"PC{q + 1} S_T")
-                ax.bar(x + q * width, self.first[q], width, color=f"C{q}", alpha=0.4)
-            ax.set_xticks(x + 0.4 - width / 2, self.names)
+            ax.legend(handles=draw_pointwise_sobol(ax, self, title), fontsize="x-small",
+                      loc="upper left", bbox_to_anchor=(1.01, 1))
+            ax.set_ylim(*index_limits([self]))
+            return ax
+        x = np.arange(len(self.names))
+        width = 0.8 / len(self.first)
+        for q in range(len(self.first)):
+            ax.bar(x + q * width, self.total[q], width, color=f"C{q}", label=f"PC{q + 1} S_T")
+            ax.bar(x + q * width, self.first[q], width, color=f"C{q}", alpha=0.4)
+        ax.set_xticks(x + 0.4 - width / 2, self.names)
         ax.set_ylim(0, 1.05)
+        ax.set_ylabel("Sobol' index")
         ax.set_title(title)
         ax.legend(fontsize="x-small", ncol=2)
         return ax
