@@ -18,10 +18,12 @@ install: $(STAMP)
 run: $(STAMP)
 	$(PY) -m hemolib run
 
-# unit tests, then the quick pipeline, whose executed notebooks nbval re-runs and checks
+# unit tests (the checks of the pipeline's results skipped), then the quick pipeline, the
+# checks of its summaries, and nbval re-running and checking its executed notebooks
 test: $(STAMP)
-	$(PY) -m pytest -n 2
+	HEMOLIB_RESULTS= $(PY) -m pytest -n 2
 	$(PY) -m hemolib run --quick --results results/quick
+	HEMOLIB_RESULTS=results/quick $(PY) -m pytest -p no:xdist -p no:cacheprovider tests/test_pipeline_results.py
 	$(PY) -m pytest -p no:xdist -p no:cacheprovider --nbval-lax results/quick
 
 benchmark: $(STAMP)

@@ -1,0 +1,219 @@
+"""Properties of the pipeline's results that hold whatever the numbers are.
+
+The checks read the ``summary.json`` files of a finished pipeline in the folder
+``$HEMOLIB_RESULTS`` (``make test`` runs them on ``results/quick`` after the quick
+pipeline) and are skipped when the variable is unset: every field present and
+finite where it must be, intervals containing their MLE, classes matching their
+closed ends, indices and variance ratios where they must lie, test errors below
+a bound, and notebook 05's emulator intervals those of notebooks 03 and 04.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import pytest
+
+from hemolib import parameter_space
+from hemolib.emulator import ALL_OUTPUTS, DEFAULT_OUTPUTS
+from hemolib.identifiability import CLASSES, DESIGNS, RANGES
+
+MODELS = ("windkessel", "structured-tree")
+PROFILES = {"windkessel": "03_windkessel_profiles", "structured-tree": "04_structured_tree_profiles"}
+"""The notebook holding each model's profiles."""
+
+MSRE_MEDIAN_BOUND = 1e-2
+"""Median test MSRE of every emulator: below 1e-2 (a typical error under 10 % of the series'
+maximum) even in quick mode, whose largest median is 3.6e-3 (structured-tree P1)."""
+
+TOLERANCE = 1e-12
+"""Rounding allowance of exact relations (indices, ratios, interval ends)."""
+
+ROW_FIELDS = {"dataset", "subset", "design", "param", "mle", "truth", "ci", "class", "open",
+              "disjoint", "range", "profile_range", "rank", "max_rank", "fixed_at", "quality",
+              "local"}
+QUALITY_FIELDS = {"points", "failed", "repaired", "at_bound", "outside_training", "jumps",
+                  "check", "mle_replaced"}
+ROW_LISTS = ("results", "global_emulators", "study_setting", "study_window")
+"""The summary rows of notebooks 03 and 04: main result, global emulators, the study's setting
+over the bounds and in its window."""
+
+CHECK_FIELDS = {"emulator_ci", "simulator_ci", "emulator_class", "simulator_class", "agree",
+                "max_abs_diff_dnll", "global_ci", "global_class"}
+PDE_FIELDS = {"pde_ci", "pde_class", "agree_pde", "ends_within", "agree_pde_global"}
+
+
+@pytest.fixture(scope="module")
+def results_dir() -> Path:
+    """The folder ``$HEMOLIB_RESULTS`` (skip when unset; a missing folder fails)."""
+    value = os.environ.get("HEMOLIB_RESULTS")
+    if not value:
+        pytest.skip("HEMOLIB_RESULTS is not set: the checks of the pipeline's results need a "
+                    "finished pipeline (make test runs them on results/quick)")
+    path = Path(value)
+    if not path.is_dir():
+        pytest.fail(f"HEMOLIB_RESULTS = {value!r} is not a folder")
+    return path
+
+
+def summary(results_dir: Path, notebook: str) -> dict:
+    path = results_dir / notebook / "summary.json"
+    assert path.is_file(), f"{path} is missing: notebook {notebook} did not finish"
+    return json.loads(path.read_text())
+
+
+def finite(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def same_ends(a, b) -> bool:
+    """Two intervals with the same open ends and closed ends equal up to rounding."""
+    return all((x is None and y is None) or (x is not None and y is not None
+                                             and math.isclose(x, y, rel_tol=TOLERANCE))
+               for x, y in zip(a, b))
+
+
+def assert_class_matches_ends(ci, cls, where):
+    """An interval with two closed ends (numbers) is identifiable, one practically
+    non-identifiable, none non-identifiable; every closed end is finite, in order."""
+    assert len(ci) == 2 and all(e is None or finite(e) for e in ci), where
+    closed = sum(e is not None for e in ci)
+    assert cls == CLASSES[2 - closed], where
+    if closed == 2:
+        assert ci[0] < ci[1], where
+
+
+def test_emulator_accuracy(results_dir):
+    found = summary(results_dir, "01_emulator_accuracy")
+    assert set(found) == set(MODELS)
+    for model, outputs in found.items():
+        assert set(outputs) == set(DEFAULT_OUTPUTS)
+        for qoi, entry in outputs.items():
+            where = f"{model} {qoi}"
+            assert set(entry) == {"explained_variance", "msre_median", "msre_max", "n_test",
+                                  "n_train"}, where
+            ratios = entry["explained_variance"]
+            assert ratios and all(finite(r) and 0 <= r <= 1 for r in ratios), where
+            assert all(a >= b for a, b in zip(ratios, ratios[1:])), where  # principal order
+            assert sum(ratios) <= 1 + TOLERANCE, where
+            assert finite(entry["msre_median"]) and finite(entry["msre_max"]), where
+            assert 0 <= entry["msre_median"] <= entry["msre_max"], where
+            assert entry["msre_median"] < MSRE_MEDIAN_BOUND, where
+            assert entry["n_test"] > 0 and entry["n_train"] > 0, where
+
+
+def test_sensitivity_indices(results_dir):
+    """Exact indices from the coefficients: in [0, 1], first order at most total, first-order
+    sums at most 1 and total sums (per component) at least 1."""
+    found = summary(results_dir, "02_sensitivity")
+    assert set(found) == set(MODELS)
+    for model, entry in found.items():
+        names = list(parameter_space(model).names)
+        assert set(entry) == {"param_names", "pc", "pointwise_mean"}
+        assert entry["param_names"] == names
+        for part in ("pc", "pointwise_mean"):
+            assert set(entry[part]) == set(ALL_OUTPUTS), f"{model} {part}"
+        for qoi, indices in entry["pc"].items():
+            assert set(indices) == {"S1", "ST"}
+            assert len(indices["S1"]) == len(indices["ST"]) > 0
+            for s1, st in zip(indices["S1"], indices["ST"]):
+                where = f"{model} {qoi} per component"
+                assert len(s1) == len(st) == len(names), where
+                assert all(finite(v) and -TOLERANCE <= v <= 1 + TOLERANCE for v in s1 + st), where
+                assert all(a <= b + TOLERANCE for a, b in zip(s1, st)), where
+                assert sum(s1) <= 1 + TOLERANCE and sum(st) >= 1 - TOLERANCE, where
+        for qoi, indices in entry["pointwise_mean"].items():
+            where = f"{model} {qoi} point-wise mean"
+            s1, st = indices["S1"], indices["ST"]
+            assert len(s1) == len(st) == len(names), where
+            assert all(finite(v) and -TOLERANCE <= v <= 1 + TOLERANCE for v in s1 + st), where
+            assert all(a <= b + TOLERANCE for a, b in zip(s1, st)), where
+            assert sum(s1) <= 1 + TOLERANCE, where
+
+
+def check_row(row: dict, names) -> None:
+    where = " ".join(str(row.get(k)) for k in ("dataset", "subset", "fixed_at", "design", "param"))
+    assert set(row) == ROW_FIELDS, where
+    assert row["param"] in names and row["design"] in DESIGNS, where
+    assert row["profile_range"] in RANGES, where
+    assert row["fixed_at"] in ("none", "full fit", "truth", "given"), where
+    assert finite(row["mle"]) and (row["truth"] is None or finite(row["truth"])), where
+    lower, upper = row["range"]
+    assert finite(lower) and finite(upper) and lower < upper, where
+    assert_class_matches_ends(row["ci"], row["class"], where)
+    assert [e is None for e in row["ci"]] == [r is not None for r in row["open"]], where
+    assert all(r in (None, "range end", "failed fits") for r in row["open"]), where
+    # the interval (an open end reaching the range's edge) lies in the range and holds the MLE
+    slack = TOLERANCE * (upper - lower + abs(lower) + abs(upper))
+    lo = lower if row["ci"][0] is None else row["ci"][0]
+    hi = upper if row["ci"][1] is None else row["ci"][1]
+    assert lower - slack <= lo <= row["mle"] <= hi <= upper + slack, where
+    assert 0 <= row["rank"] <= row["max_rank"], where
+    quality = row["quality"]
+    assert set(quality) == QUALITY_FIELDS, where
+    assert quality["points"] > 0, where
+    assert all(0 <= quality[k] <= quality["points"] for k in ("failed", "repaired", "outside_training")), where
+    assert quality["check"] is None or finite(quality["check"]), where
+    assert row["local"] is None or set(row["local"]) == {"junction", "interval_local"}, where
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_profile_summaries(results_dir, model):
+    found = summary(results_dir, PROFILES[model])
+    names = parameter_space(model).names
+    for part in ("datasets", "calibration", "config", "refinement", *ROW_LISTS):
+        assert part in found, part
+    keys = {}
+    for part in ROW_LISTS:
+        rows = found[part]
+        assert rows, part
+        for row in rows:
+            check_row(row, names)
+        keys[part] = sorted((r["dataset"], r["subset"], r["design"], r["param"]) for r in rows)
+        assert len(set(keys[part])) == len(rows), f"{part}: a profile appears twice"
+        assert {r["dataset"] for r in rows} == set(found["datasets"]), part
+    # the same profiles in every setting
+    assert keys["results"] == keys["global_emulators"] == keys["study_setting"] == keys["study_window"]
+    for design, entry in found["calibration"].items():
+        assert design in DESIGNS
+        assert entry["held_out_runs"] > 0 and finite(entry["mahalanobis_per_dof"])
+        assert entry["mahalanobis_per_dof"] > 0 and finite(entry["emulator_share"])
+    for conclusions in found.get("conclusions", {}).values():
+        assert conclusions and all(isinstance(c["claim"], str) and isinstance(c["holds"], bool)
+                                   for c in conclusions)
+
+
+def test_simulator_check(results_dir):
+    """Every comparison's classes match their intervals and its agreement flags its classes;
+    its emulator intervals are the main and global results of notebooks 03 and 04."""
+    found = summary(results_dir, "05_simulator_check")
+    assert set(found) == set(MODELS)
+    for model, results in found.items():
+        profiles = summary(results_dir, PROFILES[model])
+        first = profiles["datasets"][0]  # notebook 05 checks the first data set
+        rows = {part: {(r["design"], r["subset"], r["fixed_at"], r["param"]): r["ci"]
+                       for r in profiles[part] if r["dataset"] == first}
+                for part in ("results", "global_emulators")}
+        assert results
+        for key, params in results.items():
+            assert key.count("/") == 2, f"{model}: {key!r} is not a result key design/subset/fixed_at"
+            design, subset, fixed_at = key.split("/")
+            assert params
+            for name, entry in params.items():
+                where = f"{model} {key} {name}"
+                assert CHECK_FIELDS <= set(entry) and set(entry) - CHECK_FIELDS in (set(), PDE_FIELDS), where
+                for source in ("emulator", "simulator", "global") + (("pde",) if "pde_ci" in entry else ()):
+                    assert_class_matches_ends(entry[f"{source}_ci"], entry[f"{source}_class"], where)
+                assert entry["agree"] == (entry["emulator_class"] == entry["simulator_class"]), where
+                diff = entry["max_abs_diff_dnll"]
+                assert diff is None or (finite(diff) and diff >= 0), where
+                if "pde_ci" in entry:
+                    assert entry["agree_pde"] == (entry["emulator_class"] == entry["pde_class"]), where
+                    assert entry["agree_pde_global"] == (entry["global_class"] == entry["pde_class"]), where
+                    assert [e is None for e in entry["ends_within"]] == [
+                        None in pair for pair in zip(entry["emulator_ci"], entry["pde_ci"])], where
+                for part, source in (("results", "emulator"), ("global_emulators", "global")):
+                    assert same_ends(entry[f"{source}_ci"], rows[part][design, subset, fixed_at, name]), where
