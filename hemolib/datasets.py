@@ -191,6 +191,13 @@ def atomic_save(path: str | os.PathLike, array: np.ndarray) -> None:
     _atomic_write(path, "wb", lambda handle: np.save(handle, array))
 
 
+def atomic_pickle(path: str | os.PathLike, obj) -> None:
+    """``pickle.dump`` to a temporary file in the same folder, then rename."""
+    import pickle
+
+    _atomic_write(path, "wb", lambda handle: pickle.dump(obj, handle, protocol=4))
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to a temporary file in the same folder, then rename."""
     _atomic_write(path, "w", lambda handle: handle.write(text))

@@ -4,7 +4,7 @@
 the chunks on a :class:`concurrent.futures.Executor` (local processes by
 default, or a Dask cluster through ``distributed.Client(...).get_executor()``)
 and writes each finished chunk to the store folder atomically (temporary file
-and rename). A killed run leaves only complete chunks; calling
+and rename), by the engine of :mod:`hemolib.tasks`. A killed run leaves only complete chunks; calling
 :func:`run_ensemble` again with the same arguments computes only the missing
 ones. A worker process that dies breaks a process pool: the engine restarts
 its own pool and carries on (a pool passed in by the caller is left to the
@@ -27,7 +27,6 @@ import hashlib
 import json
 import os
 import time
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -43,10 +42,7 @@ from .parameters import check_model, parameter_space
 from .simulator import SolverSettings, preset, simulate
 from .simulator.inflow import inflow_samples
 from .simulator.result import CONDENSED_SAMPLES, condensed_slice
-
-MAX_POOL_RESTARTS = 3
-"""How often a broken local process pool is replaced before the run stops."""
-
+from .tasks import TaskError, execute
 
 @dataclass(frozen=True)
 class _Task:
@@ -204,26 +200,11 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
         bar.update(result["ok"].size)
         bar.set_postfix(failed=failures[0])
 
-    own_pool = executor is None
-    restarts = 0
     try:
-        while missing:
-            pool = cf.ProcessPoolExecutor(max_workers=workers) if own_pool else executor
-            try:
-                futures = {pool.submit(_simulate_chunk, task): i for i, task in tasks(missing)}
-                for future in cf.as_completed(futures):
-                    done(futures[future], future.result())
-            except BrokenProcessPool as exc:
-                restarts += 1
-                if not own_pool or restarts > MAX_POOL_RESTARTS:
-                    raise DatasetError(
-                        f"a worker process died ({exc}); the finished chunks are kept in "
-                        f"{str(store)!r}: call run_ensemble again with the same arguments to "
-                        "resume") from exc
-            finally:
-                if own_pool:
-                    pool.shutdown(wait=True, cancel_futures=True)
-            missing = _missing_chunks(store, n_chunks)
+        execute(_simulate_chunk, tasks, done, lambda: _missing_chunks(store, n_chunks),
+                executor=executor, workers=workers, where=repr(str(store)))
+    except TaskError as exc:
+        raise DatasetError(str(exc)) from exc
     finally:
         bar.close()
     dataset = assemble(store, n_chunks)
