@@ -1,0 +1,139 @@
+"""Coverage of replicate intervals: synthetic noise, the analytic linear-Gaussian case, and
+replicates whose fits fail."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hemolib.errors import IdentifiabilityError
+from hemolib.identifiability import MeasurementNoise, ProfileOptions, THRESHOLD, fit_mle, make_problem
+from hemolib.identifiability import profile_problem
+from hemolib.identifiability.coverage import (Replicate, clopper_pearson, coverage_summary,
+                                              generating_noise, noisy_data, replicate_intervals,
+                                              with_data)
+from test_identifiability import Model, linear
+
+T = np.linspace(0.0, 1.0, 32)
+
+
+def test_noise_is_reproducible_from_its_seed_and_scaled_as_asked():
+    series = {"P1": 10.0 + T, "Q2": -50.0 * np.cos(2 * np.pi * T)}
+    relative = MeasurementNoise("relative", 0.05)
+    a, b = noisy_data(series, relative, (3, 7)), noisy_data(series, relative, (3, 7))
+    for q in series:
+        np.testing.assert_array_equal(a[q], b[q])
+    assert not np.array_equal(noisy_data(series, relative, (3, 8))["P1"], a["P1"])
+    # relative: a fraction of max |y| of the noise-free series (11 and 50)
+    assert generating_noise(relative, series).sd == pytest.approx({"P1": 0.55, "Q2": 2.5})
+    long = {"Q2": np.full(200_000, -4.0)}
+    noise = noisy_data(long, MeasurementNoise("absolute", {"Q2": 0.3}), 1)["Q2"] + 4.0
+    assert np.std(noise) == pytest.approx(0.3, rel=0.01)
+    assert abs(np.mean(noise)) < 0.01 * 0.3 * 5
+    with pytest.raises(IdentifiabilityError, match="not a noise model"):
+        noisy_data(series, MeasurementNoise("study"), 0)
+
+
+def test_replicate_intervals_of_a_linear_gaussian_problem_are_analytic_and_cover():
+    """y = A theta + e, e ~ N(0, s^2 I): every interval is the least-squares estimate
+    +- sqrt(2 x 1.92) s_i exactly, so 95 % of replicates contain the truth."""
+    a = np.column_stack([np.ones(32), T])
+    truth = np.array([1.0, -2.0])
+    noise = MeasurementNoise("absolute", {"Y": 0.2})
+    clean = {"Y": a @ truth}
+    whitening = np.eye(32) / 0.2
+    base = make_problem(linear(a), clean["Y"], [32], whitening=whitening)
+    reference = profile_problem(base, fit_mle(base, n_starts=2),
+                                options=ProfileOptions(n_points=21, max_rounds=1))
+    v = np.linalg.inv(a.T @ a) * 0.04
+    replicates = []
+    for r in range(200):
+        data = noisy_data(clean, noise, (11, r))["Y"]
+        replicate = replicate_intervals(with_data(base, data), reference)
+        if r < 5:
+            estimate = np.linalg.lstsq(a, data, rcond=None)[0]
+            np.testing.assert_allclose(replicate.theta, estimate, atol=1e-6)
+            for i, interval in replicate.intervals.items():
+                half = np.sqrt(2 * THRESHOLD * v[i, i])
+                assert interval.lower == pytest.approx(estimate[i] - half, abs=1e-5)
+                assert interval.upper == pytest.approx(estimate[i] + half, abs=1e-5)
+        replicates.append(replicate)
+    for i in range(2):
+        summary = coverage_summary(replicates, i, truth[i], confidence=0.999)
+        assert summary["n"] == 200 and summary["failed"] == 0
+        assert summary["band"][0] <= 0.95 <= summary["band"][1], summary
+        assert summary["identifiable_fraction"] == 1.0
+        assert summary["median_width"] == pytest.approx(2 * np.sqrt(2 * THRESHOLD * v[i, i]))
+        assert abs(summary["bias"]) < 4 * np.sqrt(v[i, i] / 200)
+
+
+def test_an_open_end_contains_the_truth_beyond_it():
+    """A parameter the data do not see: both ends open, every replicate contains the truth."""
+    a = np.column_stack([np.ones(32), np.zeros(32)])
+    base = make_problem(linear(a, bound=3.0), np.ones(32), [32], whitening=np.eye(32) / 0.2)
+    reference = profile_problem(base, fit_mle(base, n_starts=2),
+                                options=ProfileOptions(n_points=11, max_rounds=1))
+    replicates = [replicate_intervals(with_data(base, noisy_data(
+        {"Y": np.ones(32)}, MeasurementNoise("absolute", 0.2), r)["Y"]), reference)
+        for r in range(5)]
+    summary = coverage_summary(replicates, 1, 2.9, confidence=0.99)
+    assert summary["coverage"] == 1.0 and summary["identifiable_fraction"] == 0.0
+    assert summary["median_width"] is None
+    assert all(r.intervals[1].open_lower == r.intervals[1].open_upper == "range end"
+               for r in replicates)
+
+
+def test_a_replicate_whose_fit_fails_is_recorded_and_counted():
+    a = np.column_stack([np.ones(32), T])
+    good, broken = linear(a), {"now": False}
+
+    def evaluate(theta):
+        if broken["now"]:
+            raise IdentifiabilityError("the model failed")
+        return good.evaluate(theta)
+
+    model = Model(evaluate, good.lower, good.upper)
+    base = make_problem(model, a @ [1.0, 1.0], [32], whitening=np.eye(32) / 0.2)
+    reference = profile_problem(base, fit_mle(base, n_starts=2),
+                                options=ProfileOptions(n_points=11, max_rounds=1))
+    ok = replicate_intervals(with_data(base, a @ [1.0, 1.0] + 0.01), reference)
+    broken["now"] = True
+    failed = replicate_intervals(with_data(base, a @ [1.0, 1.0] - 0.01), reference)
+    assert ok.failed is None and failed.failed.startswith("IdentifiabilityError")
+    summary = coverage_summary([ok, failed], 0, 1.0, confidence=0.95)
+    assert summary["n"] == 1 and summary["failed"] == 1
+
+
+def test_clopper_pearson_band_matches_its_definition():
+    from scipy.stats import binom
+
+    lo, hi = clopper_pearson(90, 100, 0.95)
+    assert binom.sf(89, 100, lo) == pytest.approx(0.025)  # P(X >= 90 | lo)
+    assert binom.cdf(90, 100, hi) == pytest.approx(0.025)  # P(X <= 90 | hi)
+    assert clopper_pearson(100, 100, 0.95)[1] == 1.0 and clopper_pearson(0, 100, 0.95)[0] == 0.0
+    assert Replicate(np.zeros(2), 0.0).failed is None
+
+
+def test_replicate_intervals_follow_the_conditional_optimum_of_a_two_valley_problem():
+    """For fixed a the nuisance b has two valleys (b near +1 and -1); the lower end of a's
+    interval lies where the -1 valley is the lower one, beyond what a walk staying in the
+    +1 valley would give. On perturbed data the replicate's intervals equal the robust
+    profiles' of the same data."""
+    from test_identifiability import two_branch, unit_problem
+
+    base = unit_problem(two_branch(eps=1.0, delta=1.0), 3)
+    reference = profile_problem(base, fit_mle(base, n_starts=4),
+                                options=ProfileOptions(n_points=21, max_rounds=2))
+    assert reference.profiles[0].interval.lower < -0.8  # in the -1 valley's range
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        problem = with_data(base, 0.2 * rng.normal(size=3))
+        replicate = replicate_intervals(problem, reference)
+        robust = profile_problem(problem, fit_mle(problem, n_starts=4),
+                                 options=ProfileOptions(n_points=41, max_rounds=2))
+        assert replicate.nll == pytest.approx(robust.fit.nll, abs=1e-6)
+        for i, prof in robust.profiles.items():
+            found, expected = replicate.intervals[i], prof.interval
+            assert found.classification == expected.classification
+            for a, b in ((found.lower, expected.lower), (found.upper, expected.upper)):
+                assert (a is None) == (b is None) and (a is None or a == pytest.approx(b, abs=1e-3))
