@@ -36,6 +36,7 @@ benchmark: $(STAMP)
 	$(PY) benchmarks/ensemble_throughput.py
 	$(PY) benchmarks/emulator_speed.py
 	$(PY) benchmarks/profile_speed.py
+	$(PY) benchmarks/coverage_speed.py
 
 # the shipped data sets (resumable: rerun after an interruption)
 data: $(STAMP)

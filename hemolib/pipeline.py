@@ -30,6 +30,8 @@ QUICK: dict[str, dict] = {
                                     "n_starts": 2, "refine_runs": 80, "refine_rounds": 1},
     "05_simulator_check": {"stride": 5, "pde_points": 5, "n_train": 600, "degree": 3, "n_points": 11,
                            "n_starts": 2},
+    "06_coverage": {"n_train": 600, "degree": 3, "n_truths": 1, "replicates": 4, "n_points": 9,
+                    "max_rounds": 1, "n_starts": 2, "chunk": 2},
 }
 """Parameter overrides of quick mode, per notebook."""
 

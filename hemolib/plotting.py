@@ -459,3 +459,61 @@ def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""
     fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def plot_coverage(summary: dict, names: Sequence[str], title: str = "", nominal: float = 0.95):
+    """Coverage of each parameter's interval against the nominal level, per design (rows)
+    and noise level (columns): per subset and truth the coverage with its Clopper-Pearson
+    band, error-aware (filled; pale where the parameter is identifiable in fewer than half
+    the replicates) and with the study's weights (open, grey)."""
+    aware = summary["error-aware"]
+    designs = list(aware)
+    noises = sorted({n for d in aware.values() for s in d.values() for n in s}, key=float)
+    subsets = sorted({s for d in aware.values() for s in d})
+    rows = sorted({r for d in aware.values() for s in d.values() for n in s.values() for r in n},
+                  key=int)
+    fig, axes = plt.subplots(len(designs), len(noises), figsize=(4.2 * len(noises) + 1,
+                                                               2.8 * len(designs)),
+                             squeeze=False, sharey=True)
+    markers = "osD^v<>"
+    width = 0.8 / max(len(subsets), 1)
+    for r, design in enumerate(designs):
+        for c, noise in enumerate(noises):
+            ax = axes[r, c]
+            for weighting, filled in (("study", False), ("error-aware", True)):
+                for k, subset in enumerate(subsets):
+                    by_row = summary.get(weighting, {}).get(design, {}).get(subset, {}).get(noise, {})
+                    for row, stats in by_row.items():
+                        j = rows.index(row)
+                        for name, s in stats.items():
+                            if s["coverage"] is None:
+                                continue
+                            x = (names.index(name) - 0.4 + width * (k + 0.5) + 0.06 * (j - 1)
+                                 + (0.0 if filled else 0.1))
+                            low, high = s["band"]
+                            strong = s["identifiable_fraction"] >= 0.5
+                            colour = f"C{k}" if filled else "0.5"
+                            ax.errorbar(x, s["coverage"], yerr=[[s["coverage"] - low],
+                                                               [high - s["coverage"]]],
+                                        fmt=markers[j % len(markers)], ms=4, lw=0.8,
+                                        color=colour, mfc=colour if filled else "none",
+                                        alpha=1.0 if strong or not filled else 0.35)
+            ax.axhline(nominal, color="k", lw=0.8, ls="--")
+            ax.set_xticks(range(len(names)), names, rotation=45, fontsize=8)
+            ax.set_ylim(-0.02, 1.04)
+            ax.set_title(f"{design}, noise {float(noise):.0%} of max |y|", fontsize=9)
+            if c == 0:
+                ax.set_ylabel("coverage")
+    handles = [plt.Line2D([], [], color=f"C{k}", marker="o", ls="", label=f"subset ({s}), "
+                          "error-aware") for k, s in enumerate(subsets)]
+    handles += [plt.Line2D([], [], color="k", marker=markers[j % len(markers)], ls="",
+                           label=f"test row {row}") for j, row in enumerate(rows)]
+    handles += [plt.Line2D([], [], color="0.5", marker="o", mfc="none", ls="",
+                           label="study's weights"),
+                plt.Line2D([], [], color="k", ls="--", label=f"nominal {nominal:.0%}")]
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8,
+               frameon=False)
+    fig.suptitle(title or "coverage of the profile intervals (markers: truths; bars: "
+                 "Clopper-Pearson bands)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    return fig

@@ -14,7 +14,7 @@ from hemolib.pipeline import (DATA, NOTEBOOKS, QUICK, READS, notebook_parameters
                               run_pipeline, select)
 
 EXPECTED = ["01_emulator_accuracy", "02_sensitivity", "03_windkessel_profiles",
-            "04_structured_tree_profiles", "05_simulator_check"]
+            "04_structured_tree_profiles", "05_simulator_check", "06_coverage"]
 
 
 def test_notebooks_are_numbered_in_order():

@@ -217,3 +217,41 @@ def test_simulator_check(results_dir):
                         None in pair for pair in zip(entry["emulator_ci"], entry["pde_ci"])], where
                 for part, source in (("results", "emulator"), ("global_emulators", "global")):
                     assert same_ends(entry[f"{source}_ci"], rows[part][design, subset, fixed_at, name]), where
+
+
+STATISTICS = {"coverage", "band", "identifiable_fraction", "coverage_identifiable",
+              "n_identifiable", "covered_identifiable", "median_width", "bias", "n", "failed"}
+
+
+def test_coverage_study(results_dir):
+    """Every setting has its replicates, its coverage inside its band, fractions in [0, 1];
+    m counts the error-aware settings identifiable in at least half the replicates."""
+    found = summary(results_dir, "06_coverage")
+    replicates = found["settings"]["replicates"]
+    m = 0
+    for model in found["settings"]["configs"]:
+        names = parameter_space(model).names
+        for weighting, by_design in found[model].items():
+            assert weighting in ("error-aware", "study")
+            for design, by_subset in by_design.items():
+                assert design in DESIGNS
+                for by_noise in by_subset.values():
+                    for by_row in by_noise.values():
+                        for stats in by_row.values():
+                            for name, s in stats.items():
+                                where = (model, weighting, design, name)
+                                assert name in names and set(s) == STATISTICS, where
+                                assert s["n"] + s["failed"] == replicates, where
+                                if not s["n"]:
+                                    continue
+                                low, high = s["band"]
+                                assert 0 <= low <= s["coverage"] <= high <= 1, where
+                                assert 0 <= s["identifiable_fraction"] <= 1, where
+                                assert s["n_identifiable"] == round(
+                                    s["identifiable_fraction"] * s["n"]), where
+                                assert 0 <= s["covered_identifiable"] <= s["n_identifiable"]
+                                assert (s["median_width"] is None) == (s["n_identifiable"] == 0)
+                                assert s["median_width"] is None or s["median_width"] > 0
+                                assert finite(s["bias"]), where
+                                m += weighting == "error-aware" and s["identifiable_fraction"] >= 0.5
+    assert found["m"] == m

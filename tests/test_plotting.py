@@ -8,8 +8,8 @@ import pytest
 
 from hemolib import parameter_space
 from hemolib.identifiability import CLASSES, THRESHOLD, Fit, Interval, Profile, StudyResult
-from hemolib.plotting import (parameter_label, plot_pointwise_sobol, plot_profile_predictions,
-                              plot_simulator_check)
+from hemolib.plotting import (parameter_label, plot_coverage, plot_pointwise_sobol,
+                              plot_profile_predictions, plot_simulator_check)
 from hemolib.sensitivity import SobolResult
 
 T = np.linspace(0, 0.9, 32, endpoint=False)  # one period [s]
@@ -121,3 +121,25 @@ def test_simulator_check_rows_of_two_subsets():
     assert visible[0].get_ylabel().startswith("D1/b/truth")
     assert visible[2].get_ylabel().startswith("D1/c/truth")
     assert visible[2].get_xlabel().startswith("k3")  # the last row of its column
+
+
+def test_coverage_figure_has_a_panel_per_design_and_noise_and_says_what_its_markers_are():
+    def stats(coverage, fraction):
+        return {"coverage": coverage, "band": [coverage - 0.1, min(coverage + 0.05, 1.0)],
+                "identifiable_fraction": fraction, "n": 100}
+
+    by_noise = {"0.02": {"0": {"k1": stats(0.9, 0.8), "k2": stats(1.0, 0.0)},
+                         "3": {"k1": stats(0.95, 1.0), "k2": stats(0.97, 0.2)}},
+                "0.05": {"0": {"k1": stats(0.85, 0.6), "k2": stats(1.0, 0.0)}}}
+    summary = {"error-aware": {"D1": {"a": by_noise, "b": by_noise}, "D3": {"a": by_noise}},
+               "study": {"D1": {"a": by_noise}}}
+    fig = plot_coverage(summary, ["k1", "k2"])
+    axes = fig.axes
+    assert len(axes) == 4  # designs x noise levels
+    assert [a.get_title() for a in axes[:2]] == ["D1, noise 2% of max |y|", "D1, noise 5% of max |y|"]
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels == ["subset (a), error-aware", "subset (b), error-aware", "test row 0",
+                      "test row 3", "study's weights", "nominal 95%"]
+    low, high = axes[0].get_ylim()
+    assert low <= 0.0 and high >= 1.0 and axes[0].get_ylabel() == "coverage"
+    plt.close(fig)

@@ -20,13 +20,21 @@
   simulations around each fit (:func:`refine_studies`), blended with the global
   ones (:class:`BlendedDesign`; built by :mod:`~hemolib.identifiability.local`);
 * :mod:`~hemolib.identifiability.simulated`: PDE profiles, the simulator itself
-  as the model (:func:`pde_profiles`).
+  as the model (:func:`pde_profiles`);
+* :mod:`~hemolib.identifiability.coverage`: synthetic noisy data
+  (:func:`noisy_data`), a replicate's intervals warm-started from a noise-free
+  analysis (:func:`replicate_intervals`) and coverage statistics;
+  :mod:`~hemolib.identifiability.coverage_study` repeats them over truths,
+  designs, subsets and noise levels (:func:`coverage_study`).
 
 The 95 % interval is {theta_i : PL(theta_i) - min PL <= chi2_1(0.95)/2}; a
 parameter is identifiable when both ends lie inside the profiled range,
 practically non-identifiable with one, non-identifiable with none.
 """
 
+from .coverage import (Replicate, clopper_pearson, coverage_summary, generating_noise, noisy_data,
+                       replicate_intervals)
+from .coverage_study import CoverageStudy, coverage_study
 from .likelihood import DESIGNS, Problem, block_weights, design_outputs, make_problem
 from .local import LocalEmulator, fit_local
 from .models import BlendedDesign, EmulatedDesign, Region
@@ -45,16 +53,17 @@ from .study import (SUBSETS, StudyResult, check_studies, default_datasets, keyed
                     save_studies, study_window, summary_rows, test_data, warn_rank)
 
 __all__ = [
-    "BlendedDesign", "CLASSES", "DESIGNS", "EmulatedDesign", "EmulatorCovariance", "ErrorModel",
+    "BlendedDesign", "CLASSES", "CoverageStudy", "DESIGNS", "EmulatedDesign", "EmulatorCovariance", "ErrorModel",
     "Fit", "Interval", "LM_CONVERGED", "LM_MAX_ITERATIONS", "LocalEmulator", "MeasurementNoise",
-    "PDEProfile", "Problem", "ProblemProfiles", "Profile", "ProfileCheck", "ProfileOptions",
+    "PDEProfile", "Problem", "Replicate", "ProblemProfiles", "Profile", "ProfileCheck", "ProfileOptions",
     "RANGES", "Refinement", "Region", "STUDY_ERRORS", "SUBSETS", "SimulatedDesign", "StudyResult",
-    "THRESHOLD", "block_weights", "check_profile", "check_studies", "default_datasets",
+    "THRESHOLD", "block_weights", "check_profile", "check_studies", "clopper_pearson",
+    "coverage_study", "coverage_summary", "default_datasets",
     "design_errors", "design_outputs", "emulator_residuals", "factor_covariance", "find_jumps",
-    "fit_local", "fit_mle", "held_out_covariance", "interval_from_path", "jacobian_rank",
-    "keyed", "load_local", "load_studies", "mahalanobis_per_dof", "make_problem", "pde_profile",
+    "fit_local", "fit_mle", "generating_noise", "held_out_covariance", "interval_from_path", "jacobian_rank",
+    "keyed", "load_local", "load_studies", "mahalanobis_per_dof", "make_problem", "noisy_data", "pde_profile",
     "pde_profiles", "profile", "profile_datasets", "profile_problem", "profile_range",
-    "rank_warning", "read_meta", "refine", "refine_studies", "region_around",
+    "rank_warning", "read_meta", "refine", "refine_studies", "region_around", "replicate_intervals",
     "residual_covariance", "restrict_profile", "run_studies", "run_study", "save_studies",
     "study_window", "summary_rows", "test_data", "warn_rank",
 ]
