@@ -3,6 +3,7 @@ them and gives each its parameters."""
 
 from __future__ import annotations
 
+import json
 import sys
 import types
 from pathlib import Path
@@ -88,3 +89,10 @@ def test_select_by_number_and_name():
     assert [p.stem for p in select(["02", "05_simulator_check"])] == [EXPECTED[1], EXPECTED[4]]
     with pytest.raises(SystemExit, match="unknown notebook"):
         select(["07"])
+
+
+@pytest.mark.parametrize("name", EXPECTED)
+def test_every_cell_has_an_id(name):
+    """nbformat 4.5 cell ids, which the next nbformat versions require."""
+    nb = json.loads((NOTEBOOKS / f"{name}.ipynb").read_text())
+    assert nb["nbformat_minor"] >= 5 and all("id" in cell for cell in nb["cells"])
