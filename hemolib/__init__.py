@@ -14,7 +14,7 @@ use, so that ``import hemolib`` loads neither scikit-learn nor the emulators.
 import importlib
 
 from .errors import (BoundsError, ConvergenceError, DatasetError, HemolibError, InflowError,
-                     ParameterError, SettingsError, StabilityError)
+                     MeasurementError, ParameterError, SettingsError, StabilityError)
 from .network import Network, Vessel, pulmonary_network
 from .parameters import ParameterSpace, parameter_space
 from .simulator import PRESETS, CondensedResult, SimulationResult, SolverSettings, preset, simulate
@@ -30,8 +30,8 @@ _LAZY = {
 
 __all__ = [
     "BoundsError", "CondensedResult", "ConvergenceError", "DatasetError", "HemolibError", "InflowError",
-    "Network", "PRESETS", "ParameterError", "ParameterSpace", "SettingsError", "SimulationResult",
-    "SolverSettings", "StabilityError", "Vessel", "parameter_space", "preset",
+    "MeasurementError", "Network", "PRESETS", "ParameterError", "ParameterSpace", "SettingsError",
+    "SimulationResult", "SolverSettings", "StabilityError", "Vessel", "parameter_space", "preset",
     "pulmonary_network", "simulate", *_LAZY,
 ]
 

@@ -52,6 +52,10 @@ class InflowError(HemolibError, ValueError):
     """The inflow waveform is unreadable, empty, too short or not finite."""
 
 
+class MeasurementError(HemolibError):
+    """A measurements, inflow or noise file or specification is malformed or inconsistent."""
+
+
 class StabilityError(HemolibError):
     """The time integration became unstable.
 
