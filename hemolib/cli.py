@@ -202,8 +202,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="a parameter in natural units, repeated for each parameter. "
                           + _parameter_help())
     sim.add_argument("--inflow", metavar="FILE",
-                     help="one-column text file of MPA inflow [mL/s] over one 0.9 s period "
-                          "(sample j at t = j T/n); default: the built-in pulse")
+                     help="MPA inflow over one period: a CSV file 't [s], Q1 [mL/s]' (or "
+                          "L/min; its period becomes the simulation's), or a one-column text "
+                          "file [mL/s] over the 0.9 s period (sample j at t = j T/n); default: "
+                          "the built-in pulse")
     sim.add_argument("--preset", choices=PRESETS,
                      help="solver settings preset (default: the model's fast preset)")
     sim.add_argument("--no-bounds", action="store_true",
@@ -227,7 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     ens.add_argument("--scheduler", metavar="tcp://HOST:8786",
                      help="address of a Dask scheduler; run on its workers instead of locally")
     ens.add_argument("--preset", choices=PRESETS, help="solver settings preset (default: the model's)")
-    ens.add_argument("--inflow", metavar="FILE", help="inflow file [mL/s] (default: built-in pulse)")
+    ens.add_argument("--inflow", metavar="FILE", help="inflow file, as for simulate (default: "
+                     "built-in pulse)")
     ens.add_argument("--quiet", action="store_true", help="no progress bar")
     ens.set_defaults(func=cmd_ensemble)
 

@@ -40,7 +40,7 @@ from .datasets import (OUTCOMES, QUANTITIES, Dataset, atomic_save, atomic_savez,
 from .errors import DatasetError, HemolibError
 from .parameters import check_model, parameter_space
 from .simulator import SolverSettings, preset, simulate
-from .simulator.inflow import inflow_samples
+from .simulator.inflow import resolve_inflow
 from .simulator.result import CONDENSED_SAMPLES, condensed_slice
 from .tasks import TaskError, execute
 
@@ -173,8 +173,7 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
     if params.ndim != 2 or params.shape[1] != space.dim:
         raise DatasetError(f"params_table must have shape (N, {space.dim}) with columns "
                            f"{', '.join(space.names)}; got {params.shape}")
-    settings = preset(model) if settings is None else settings
-    samples = inflow_samples(inflow, settings)
+    settings, samples = resolve_inflow(inflow, preset(model) if settings is None else settings)
     workers = workers or os.cpu_count() or 1
     n = params.shape[0]
     store = Path(store)

@@ -2,11 +2,14 @@
 
 An inflow is a series of flows [mL/s] over one period, sample j (1-based)
 belonging to t_j = j T/n, the layout of the reference's ``Qin.dat``. It can be
-the built-in pulse, a one-column text file or an array.
+the built-in pulse, a one-column text file, an array, or a CSV file with a time
+column (``t [s], Q1 [mL/s]``, :func:`hemolib.measurements.read_inflow`), whose
+period becomes the simulation's (:func:`resolve_inflow`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from os import PathLike
 from pathlib import Path
@@ -125,3 +128,22 @@ def inflow_samples(inflow: None | str | PathLike | np.ndarray, settings: SolverS
     source_times = np.arange(0, n + 1) * (settings.period / n)
     periodic = np.concatenate(([values[-1]], values))
     return np.interp(times, source_times, periodic)
+
+
+def resolve_inflow(inflow: None | str | PathLike | np.ndarray, settings: SolverSettings
+                   ) -> tuple[SolverSettings, np.ndarray]:
+    """The settings and inflow samples [mL/s] of a simulation.
+
+    A ``.csv`` file with a time column (:func:`hemolib.measurements.read_inflow`)
+    sets the period: the settings returned carry it (so do the results,
+    manifests and ensemble stores built from them). Any other inflow keeps
+    ``settings`` and is sampled by :func:`inflow_samples`.
+    """
+    if isinstance(inflow, (str, PathLike)) and Path(inflow).suffix.lower() == ".csv":
+        from ..measurements import read_inflow
+
+        period, flow = read_inflow(inflow, n=settings.steps_per_period)
+        if period != settings.period:
+            settings = dataclasses.replace(settings, period=period)
+        return settings, flow
+    return settings, inflow_samples(inflow, settings)

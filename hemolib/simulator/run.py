@@ -13,7 +13,7 @@ from ..parameters import check_model, parameter_space
 from .acceleration import AndersonMixer
 from .engine import CycleEngine, Outlet, State
 from .grid import build_grid
-from .inflow import inflow_samples
+from .inflow import resolve_inflow
 from .lumped import periodic_orbit
 from .result import SimulationResult
 from .settings import MMHG, SolverSettings, preset
@@ -37,8 +37,10 @@ def simulate(model: str, params: Mapping[str, float], *,
         Windkessel values non-dimensional (index 1 = LPA, 2 = RPA), rmin [cm].
     inflow : None, path or array, optional
         MPA inflow [mL/s] over one period: ``None`` for the built-in pulse, a
-        one-column text file, or an array (see
-        :func:`hemolib.simulator.inflow.inflow_samples`).
+        one-column text file, an array (see
+        :func:`hemolib.simulator.inflow.inflow_samples`), or a CSV file
+        ``t [s], Q1 [mL/s]`` whose period replaces ``settings.period``
+        (:func:`hemolib.simulator.inflow.resolve_inflow`).
     settings : SolverSettings, optional
         Defaults to the model's fast preset (``"windkessel"`` or
         ``"structured-tree"``).
@@ -73,7 +75,7 @@ def simulate(model: str, params: Mapping[str, float], *,
     97.22
     """
     model = check_model(model)
-    settings = preset(model) if settings is None else settings
+    settings, samples = resolve_inflow(inflow, preset(model) if settings is None else settings)
     values = dict(zip(parameter_space(model).names,
                       parameter_space(model).validate(params, check_bounds).tolist()))
     network = pulmonary_network()
@@ -84,7 +86,7 @@ def simulate(model: str, params: Mapping[str, float], *,
         outlets = _windkessel_outlets(network, values, settings)
     else:
         outlets = _tree_outlets(network, values, settings)
-    schedule = inflow_schedule(inflow_samples(inflow, settings) / settings.flow_scale, settings,
+    schedule = inflow_schedule(samples / settings.flow_scale, settings,
                                _wrap_value(outlets, settings))
     engine = CycleEngine(grid, outlets, schedule, settings, network.names,
                          memory_from=_memory_start(settings))
