@@ -137,3 +137,22 @@ def test_replicate_intervals_follow_the_conditional_optimum_of_a_two_valley_prob
             assert found.classification == expected.classification
             for a, b in ((found.lower, expected.lower), (found.upper, expected.upper)):
                 assert (a is None) == (b is None) and (a is None or a == pytest.approx(b, abs=1e-3))
+
+
+def test_a_replicate_the_study_weights_cannot_weight_is_recorded_as_failed():
+    """sigma^2 = block mean needs positive means: noisy data near zero make some replicates
+    unweightable; they are recorded with the reason, the others analysed."""
+    from hemolib.identifiability.coverage_study import _replicates_task
+
+    a = np.column_stack([np.ones(32), T])
+    clean = {"Y": np.full(32, 0.05)}
+    base = make_problem(linear(a), clean["Y"], [32])
+    reference = profile_problem(base, fit_mle(base, n_starts=2),
+                                options=ProfileOptions(n_points=11, max_rounds=1))
+    found = _replicates_task((base, reference, clean, MeasurementNoise("absolute", {"Y": 0.5}),
+                              [(0, r) for r in range(8)], True))
+    means = [noisy_data(clean, MeasurementNoise("absolute", {"Y": 0.5}), (0, r))["Y"].mean()
+             for r in range(8)]
+    assert [r.failed is not None for r in found] == [not m > 0 for m in means]
+    assert any(m > 0 for m in means) and any(not m > 0 for m in means)
+    assert all("block" in r.failed for r in found if r.failed)

@@ -25,6 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from ..emulator import EmulatorSet
+from ..errors import HemolibError
 from ..tasks import map_resumable
 from .coverage import (Replicate, coverage_summary, generating_noise, noisy_data,
                        replicate_intervals, with_data)
@@ -82,7 +83,12 @@ def _replicates_task(args) -> list[Replicate]:
     with threadpool_limits(1, "blas"):
         for seed in seeds:
             data = np.concatenate(list(noisy_data(clean, noise, seed).values()))
-            whitening = np.diag(block_weights(data, sizes)) if study_weights else None
+            try:
+                whitening = np.diag(block_weights(data, sizes)) if study_weights else None
+            except HemolibError as exc:  # the study's weights need positive block means
+                out.append(Replicate(np.full(problem.theta_fixed.size, np.nan), np.nan,
+                                     failed=f"{type(exc).__name__}: {exc}"))
+                continue
             out.append(replicate_intervals(with_data(problem, data, whitening), reference))
     return out
 
