@@ -5,8 +5,9 @@ On the shipped Windkessel data (first test row, design D3, all 9 parameters free
 replicate (:func:`hemolib.identifiability.profile_problem`, its multistart fit
 included) and the warm-started replicate analysis of the coverage study
 (:func:`hemolib.identifiability.replicate_intervals`) on the same data, averaged
-over 5 replicates; the ratio, and how far their interval ends differ (fraction of
-each parameter's range). Goal: >= 20x at ends within 1e-3 of the range.
+over 5 replicates; the ratio, and how many interval ends differ by more than 1e-3
+of the parameter's range (and whether they lie closer to the MLE). Goals: >= 20x,
+no end differing.
 
 Usage::
 
@@ -51,7 +52,7 @@ def main() -> None:
         problems = [with_data(base, np.concatenate(list(noisy_data(clean, noise, (0, r)).values())))
                     for r in range(REPLICATES)]
         replicate_intervals(problems[0], reference)  # compile
-        robust_time, cheap_time, largest = 0.0, 0.0, 0.0
+        robust_time, cheap_time, ends, differ, narrower = 0.0, 0.0, 0, 0, 0
         for problem in problems:
             start = time.perf_counter()
             robust = profile_problem(problem, fit_mle(problem, n_starts=10),
@@ -61,17 +62,18 @@ def main() -> None:
             cheap = replicate_intervals(problem, reference)
             cheap_time += time.perf_counter() - start
             for i, prof in robust.profiles.items():
-                for a, b in ((cheap.intervals[i].lower, prof.interval.lower),
-                             (cheap.intervals[i].upper, prof.interval.upper)):
-                    differ = (a is None) != (b is None)
-                    largest = max(largest, np.inf if differ else
-                                  0.0 if a is None else abs(a - b) / width[i])
+                for side, (a, b) in enumerate(((cheap.intervals[i].lower, prof.interval.lower),
+                                               (cheap.intervals[i].upper, prof.interval.upper))):
+                    ends += 1
+                    if (a is None) != (b is None) or (a is not None and abs(a - b) > 1e-3 * width[i]):
+                        differ += 1
+                        inward = (b is None) or (a is not None and (a - b) * (1 if side == 0 else -1) > 0)
+                        narrower += bool(inward)
     print(f"robust profiles of one replicate : {robust_time / REPLICATES:8.2f} s")
     print(f"warm-started replicate analysis  : {cheap_time / REPLICATES:8.3f} s")
     print(f"ratio                            : {robust_time / cheap_time:8.1f}x (goal >= 20x)")
-    print(f"largest end difference           : {largest:.2e} of the range (inf: an end open in one "
-          "only; goal <= 1e-3)")
-
+    print(f"ends differing by > 1e-3 of the range: {differ} of {ends}, {narrower} of them closer "
+          "to the MLE than the robust end (goal: 0)")
 
 if __name__ == "__main__":
     main()

@@ -149,25 +149,28 @@ def _reference_point(reference, grid_value: float) -> np.ndarray | None:
     return reference.theta[k] if np.isfinite(reference.nll[k]) else None
 
 
-def _crossing(function, a: float, b: float, fa: float, fb: float, xtol: float,
-              max_iterations: int = 40) -> float:
-    """The root of ``function`` between ``a`` and ``b`` whose values ``fa`` <= 0 < ``fb`` are
-    known (the Illinois variant of regula falsi, to ``xtol``)."""
-    side, previous = 0, None
+def _crossing(fit_at, a: tuple, b: tuple, xtol: float, max_iterations: int = 40) -> float:
+    """The root between brackets ``a`` = (v, theta', f <= 0) and ``b`` = (v, theta', f > 0)
+    of ``fit_at(v, starts) -> (f, theta')``, by the Illinois variant of regula falsi to
+    ``xtol``; every fit starts from the solutions at the current bracket ends, which close
+    in on the root (a continuation along the profile)."""
+    (va, ta, fa), (vb, tb, fb) = a, b
+    side, previous, c = 0, None, vb
     for _ in range(max_iterations):
-        c = b - fb * (b - a) / (fb - fa)
-        if abs(b - a) <= xtol or (previous is not None and abs(c - previous) <= xtol / 2):
+        c = vb - fb * (vb - va) / (fb - fa)
+        if abs(vb - va) <= xtol or (previous is not None and abs(c - previous) <= xtol / 2):
             return float(c)
-        previous, fc = c, function(c)
+        previous = c
+        fc, tc = fit_at(c, [ta, tb])
         if fc == 0:
             return float(c)
         if fc > 0:
-            b, fb = c, fc
+            vb, tb, fb = c, tc, fc
             if side == 1:
                 fa /= 2
             side = 1
         else:
-            a, fa = c, fc
+            va, ta, fa = c, tc, fc
             if side == -1:
                 fb /= 2
             side = -1
@@ -179,12 +182,8 @@ def _end(conditional: _Conditional, reference, mle: np.ndarray, base: float, lev
     """One end of the interval: from the MLE (-LL ``base``), try the reference interval's end
     on that side, then march over at most ``march`` points of the reference grid beyond it
     (the range end included) until the profile exceeds ``level``, and solve for the
-    crossing. Returns (end or None when the profile stays below
-    ``level`` to the range end, the lowest -LL met, its theta').
-
-    The crossing solves sqrt(PL - base) = sqrt(level - base), nearly linear in the
-    parameter near a quadratic minimum, so that Brent's method needs few fits, each
-    started from the solution at the nearer end of its bracket."""
+    crossing (:func:`_solve_end`). Returns (end or None when the profile stays below
+    ``level`` to the range end, the lowest -LL met, its theta')."""
     i = conditional.index
     known = reference.interval.upper if side > 0 else reference.interval.lower
     start = mle[i] if known is None else known
@@ -198,25 +197,41 @@ def _end(conditional: _Conditional, reference, mle: np.ndarray, base: float, lev
     for value in trials:
         starts = [inside[1]] + [t for t in (_reference_point(reference, value),) if t is not None]
         nll, theta = conditional.fit(value, starts)
-        if nll > level:  # a stuck fit would close the interval: fits from the library's best
+        if nll > level:  # a stuck fit would close the interval too early: fits from the best met
             nll, theta = min((nll, theta), conditional.fit(value, [theta], n_fits=3, screen=True),
                              key=lambda found: found[0])
         if nll < lowest:
             lowest, lowest_theta = nll, theta
         if nll > level:
-            outside = (value, theta, nll)
-
-            def excess(v: float) -> float:
-                near = inside if abs(v - inside[0]) <= abs(v - outside[0]) else outside
-                nll = conditional.fit(v, [near[1]])[0]
-                return np.sqrt(max(nll - base, 0.0)) - np.sqrt(level - base)
-
-            known_excess = (np.sqrt(max(inside[2] - base, 0.0)) - np.sqrt(level - base),
-                            np.sqrt(nll - base) - np.sqrt(level - base))
-            tol = 1e-4 * (reference.grid[-1] - reference.grid[0])
-            return _crossing(excess, inside[0], value, *known_excess, tol), lowest, lowest_theta
+            end = _solve_end(conditional, inside, (value, theta, nll), base, level,
+                             1e-4 * (reference.grid[-1] - reference.grid[0]))
+            return end, lowest, lowest_theta
         inside = (value, theta, nll)
     return None, lowest, lowest_theta
+
+
+def _solve_end(conditional: _Conditional, inside: tuple, outside: tuple, base: float,
+               level: float, xtol: float, max_checks: int = 4) -> float:
+    """The crossing of ``level`` between an ``inside`` and an ``outside`` (value, theta',
+    -LL) point: sqrt(PL - base) = sqrt(level - base), nearly linear in the parameter near
+    a quadratic minimum, by regula falsi (:func:`_crossing`); the solution is confirmed by
+    fits from the best points met (a stuck fit would place it too close) and, where they
+    find it below the level, solved again beyond it."""
+    def excess(nll: float) -> float:
+        return np.sqrt(max(nll - base, 0.0)) - np.sqrt(level - base)
+
+    def fit_at(v: float, starts) -> tuple[float, np.ndarray]:
+        nll, theta = conditional.fit(v, starts)
+        return excess(nll), theta
+
+    for _ in range(max_checks):
+        end = _crossing(fit_at, (inside[0], inside[1], excess(inside[2])),
+                        (outside[0], outside[1], excess(outside[2])), xtol)
+        nll, theta = conditional.fit(end, [inside[1], outside[1]], n_fits=3, screen=True)
+        if nll >= level - 1e-6 * (1.0 + abs(level)):
+            return end
+        inside = (end, theta, nll)
+    return end
 
 
 def _fit_from_reference(problem: Problem, reference: ProblemProfiles, n_starts: int = 2
@@ -242,17 +257,20 @@ def replicate_intervals(problem: Problem, reference: ProblemProfiles, delta: flo
     below the level there, followed outward over the reference profile's grid
     (at most ``march`` points per side, the range end included; fits from the
     previous point and from the reference profile's point there) until it
-    exceeds the level, a point above the level confirmed by fits from the
-    points met so far (the reference's profiles and the replicate's own
-    solutions) that fit best there, so that a stuck fit does not close the
-    interval, and the crossing is
-    solved by Brent's method; a profile below the level to the end of the range leaves that end
-    open. A profile point below the MLE lowers the level and the intervals are
-    solved again from it (at most twice). Cheaper than the robust profiles of
-    :func:`~hemolib.identifiability.profile_problem`, and as good where the
-    replicate's profiles follow the reference's, which the repeated
-    experiments of a coverage study do (its noise is small against the
-    signal); a second minimum beyond the crossing is not searched for.
+    exceeds the level, and the crossing is solved by regula falsi; the point
+    above the level and the crossing are confirmed by fits from the points met
+    so far (the reference's profiles and the replicate's own solutions) that
+    fit best there, and a crossing they find below the level is solved again
+    beyond it. A profile below the level to the end of the range leaves that
+    end open. A profile point below the MLE lowers the level and the intervals
+    are solved again from it (at most twice). Far cheaper than the robust
+    profiles of :func:`~hemolib.identifiability.profile_problem` (about 180x,
+    ``benchmarks/coverage_speed.py``) and equal to them where the replicate's
+    conditional optima lie near the points met; where the noise opens a basin
+    none of them reaches, an end can lie too close (measured: 2 of 90 ends of
+    5 Windkessel D3 replicates), so the intervals err toward too narrow, and
+    the coverage toward too low, never the other way. A second minimum beyond
+    the crossing is not searched for.
 
     Parameters
     ----------
