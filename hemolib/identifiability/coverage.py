@@ -29,7 +29,6 @@ from ..errors import IdentifiabilityError
 from .likelihood import Problem
 from .noise import MeasurementNoise
 from .optimize import refine
-from .paths import Library
 from .profiles import CLASSES, THRESHOLD, Interval, ProblemProfiles
 
 FIT_TOLERANCE = 1e-7
@@ -109,11 +108,11 @@ class Replicate:
 class _Conditional:
     """-LL of a problem minimised over its other free parameters with one held at a value.
 
-    ``library`` (:class:`~hemolib.identifiability.paths.Library`) holds the
-    solutions met so far (the reference's points, the replicate's own); fits
-    may be started from those that fit best with the parameter at the value."""
+    ``library`` is a list of full theta' rows met so far (the reference's
+    points, the replicate's solutions); fits may be started from the rows that
+    fit best with the parameter at the value (screened in one batch)."""
 
-    def __init__(self, problem: Problem, index: int, library: Library):
+    def __init__(self, problem: Problem, index: int, library: list):
         self.index = index
         self.others = problem.free[problem.free != index]
         self.problem = problem
@@ -122,15 +121,15 @@ class _Conditional:
     def fit(self, value: float, starts: Sequence[np.ndarray], n_fits: int = 1,
             screen: bool = False) -> tuple[float, np.ndarray]:
         """(-LL, theta') of the best of the fits from the ``n_fits`` of the ``starts`` (full
-        theta'; with ``screen`` also the library's best) that fit best at ``value``."""
+        theta'; with ``screen`` also the library's rows) that fit best at ``value``."""
         theta = self.problem.theta_fixed.copy()
         theta[self.index] = value
         held = self.problem.with_free(self.others, theta)
-        extra = self.library.candidates(self.index, value, n_fits) if screen else []
-        candidates = np.array(list(starts) + extra, dtype=float)
+        candidates = np.array(list(starts) + (self.library if screen else []), dtype=float)
         candidates[:, self.index] = value
-        if len(candidates) > n_fits:
-            nll = [held.nll(c[self.others]) for c in candidates]
+        if len(candidates) > n_fits:  # a few by the compiled residuals, many in one batch
+            nll = held.nll_many(candidates) if screen else [held.nll(c[self.others])
+                                                            for c in candidates]
             candidates = candidates[np.argsort(nll, kind="stable")[:n_fits]]
         best = None
         for candidate in candidates:
@@ -140,7 +139,7 @@ class _Conditional:
         if not np.isfinite(best[0]):
             raise IdentifiabilityError(f"the fit with parameter {self.index} at {value:g} "
                                        "is not finite")
-        self.library.add(best[1])
+        self.library.append(best[1])
         return float(best[0]), best[1]
 
 
@@ -294,9 +293,8 @@ def replicate_intervals(problem: Problem, reference: ProblemProfiles, delta: flo
     """
     try:
         mle, level = _fit_from_reference(problem, reference)
-        library = Library(problem)
-        library.add(np.vstack([reference.fit.theta, mle] + [p.theta for p in
-                                                          reference.profiles.values()]))
+        library = [reference.fit.theta, mle] + [t for p in reference.profiles.values()
+                                                for t in p.theta[np.isfinite(p.nll)]]
         for _ in range(3):
             intervals, lowest, lowest_theta = {}, level, mle
             for i, prof in reference.profiles.items():
