@@ -15,7 +15,12 @@ Sampling is uniform in theta', so k1 and k3 are log-uniform.
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
 from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
 from typing import Mapping
 
 import numpy as np
@@ -24,6 +29,9 @@ from scipy.stats import qmc
 from .errors import BoundsError, ParameterError, SettingsError
 
 MODELS = ("windkessel", "structured-tree")
+
+Bounds = Mapping[str, "tuple[float, float] | list[float]"]
+"""Sampling bounds of some parameters: {name: (lower, upper)} in natural units."""
 
 
 def unit_text(unit: str) -> str:
@@ -97,6 +105,67 @@ class ParameterSpace:
     def theta_bounds(self) -> np.ndarray:
         """(P, 2) bounds in PCE coordinates theta'."""
         return self.to_theta(self.bounds.T).T
+
+    def bounds_dict(self) -> dict[str, list[float]]:
+        """The bounds as ``{name: [lower, upper]}`` in natural units (JSON-able, for manifests)."""
+        return {name: [float(lo), float(hi)]
+                for name, lo, hi in zip(self.names, self.lower, self.upper)}
+
+    def with_bounds(self, bounds: Bounds) -> "ParameterSpace":
+        """The same space with other sampling bounds for some parameters.
+
+        Parameters
+        ----------
+        bounds : mapping
+            ``{name: (lower, upper)}`` in natural units for any subset of the
+            parameters; the others keep their bounds.
+
+        Returns
+        -------
+        ParameterSpace
+            A new space (this one is unchanged).
+
+        Raises
+        ------
+        ParameterError
+            For unknown names, a bound that is not a pair of finite numbers with
+            lower < upper, or a non-positive lower bound of a log-scaled
+            parameter (k1, k3).
+
+        Examples
+        --------
+        >>> space = parameter_space("windkessel").with_bounds({"k1": (2e6, 5e7)})
+        >>> space.bounds_dict()["k1"], space.bounds_dict()["k2"]
+        ([2000000.0, 50000000.0], [-30.0, -10.0])
+        """
+        if not isinstance(bounds, Mapping):
+            raise ParameterError(f"bounds must be a mapping of name -> (lower, upper), got "
+                                 f"{type(bounds).__name__}")
+        unknown = sorted(set(bounds) - set(self.names))
+        if unknown:
+            raise ParameterError(f"bounds name unknown parameters {', '.join(map(str, unknown))}; "
+                                 f"{self.model} parameters are {', '.join(self.names)}")
+        lower, upper = list(self.lower), list(self.upper)
+        for name, pair in bounds.items():
+            i = self.index(name)
+            lower[i], upper[i] = self._bound_pair(i, pair)
+        return dataclasses.replace(self, lower=tuple(lower), upper=tuple(upper))
+
+    def _bound_pair(self, i: int, pair) -> tuple[float, float]:
+        """A validated (lower, upper) of parameter ``i`` (see :meth:`with_bounds`)."""
+        name, unit = self.names[i], self.units[i]
+        try:
+            lo, hi = (float(value) for value in pair)
+        except (TypeError, ValueError):
+            raise ParameterError(f"bounds of {name} must be a pair [lower, upper] of numbers "
+                                 f"[{unit_text(unit)}], got {pair!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi:
+            raise ParameterError(f"bounds of {name} [{lo:g}, {hi:g}] must be finite with "
+                                 "lower < upper")
+        if self.log_scaled[i] and lo <= 0:
+            raise ParameterError(f"bounds of {name} [{lo:g}, {hi:g}]: {name} is sampled in log "
+                                 "scale, so its lower bound must be positive")
+        return lo, hi
 
     def index(self, name: str) -> int:
         """Column of parameter ``name``."""
@@ -235,15 +304,85 @@ _SPACES = {
 }
 
 
-def parameter_space(model: str) -> ParameterSpace:
+def parameter_space(model: str, bounds: None | Bounds | ParameterSpace = None) -> ParameterSpace:
     """The parameter space of ``model`` (``"windkessel"`` or ``"structured-tree"``).
+
+    Parameters
+    ----------
+    model : str
+        The model.
+    bounds : mapping or ParameterSpace, optional
+        ``None`` for the study's sampling bounds; ``{name: (lower, upper)}`` in
+        natural units to replace those of some parameters
+        (:meth:`ParameterSpace.with_bounds`); or a space of ``model``, returned
+        as it is.
+
+    Raises
+    ------
+    ParameterError
+        For invalid bounds, or a space of another model.
 
     Examples
     --------
     >>> space = parameter_space("windkessel")
     >>> space.names[:3]
     ('k1', 'k2', 'k3')
+    >>> parameter_space("windkessel", {"Rp1": (1, 5)}).bounds_dict()["Rp1"]
+    [1.0, 5.0]
     """
     rows = _SPACES[check_model(model)]
+    if isinstance(bounds, ParameterSpace):
+        if bounds.model != model:
+            raise ParameterError(f"the bounds given are a {bounds.model} parameter space; "
+                                 f"{model} needs its own (parameter_space({model!r}, ...))")
+        return bounds
     names, units, lower, upper, logs, descriptions = zip(*rows)
-    return ParameterSpace(model, names, units, lower, upper, logs, descriptions)
+    space = ParameterSpace(model, names, units, lower, upper, logs, descriptions)
+    return space if bounds is None else space.with_bounds(bounds)
+
+
+def read_bounds(path: str | PathLike) -> dict[str, tuple[float, float]]:
+    """Read sampling bounds from a JSON file ``{"k1": [1e6, 5e7], ...}`` (natural units).
+
+    The names are checked against a model by :func:`parameter_space` (or
+    :meth:`ParameterSpace.with_bounds`).
+
+    Raises
+    ------
+    ParameterError
+        Naming the file if it cannot be read, is not JSON, or is not an object
+        of name -> [lower, upper] pairs of numbers.
+    """
+    source = f"the bounds file {str(path)!r}"
+    data = read_json(path, source)
+    expected = 'an object of name -> [lower, upper] in natural units, e.g. {"k1": [1e6, 5e7]}'
+    if not isinstance(data, dict):
+        raise ParameterError(f"{source} must hold {expected}; got {type(data).__name__}")
+    bad = [name for name, pair in data.items() if not _is_number_pair(pair)]
+    if bad:
+        raise ParameterError(f"{source} must hold {expected}; the entries of "
+                             f"{', '.join(bad)} are not pairs of numbers")
+    return {name: (float(lo), float(hi)) for name, (lo, hi) in data.items()}
+
+
+def read_json(path: str | PathLike, source: str):
+    """The JSON content of a file of parameters or geometry.
+
+    Raises
+    ------
+    ParameterError
+        Naming ``source`` (e.g. ``"the bounds file 'b.json'"``) if the file
+        cannot be read or is not valid JSON.
+    """
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"cannot read {source}: {exc}") from exc
+    except ValueError as exc:
+        raise ParameterError(f"{source} is not valid JSON: {exc}") from exc
+
+
+def _is_number_pair(value) -> bool:
+    """Whether a JSON value is a list of two numbers."""
+    return (isinstance(value, list) and len(value) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value))
