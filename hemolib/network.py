@@ -4,7 +4,8 @@ A network is data: a tuple of straight vessels, each naming the indices of its
 daughter vessels. Vessel 0 receives the prescribed inflow, every vessel with
 two daughters ends in a bifurcation, and every vessel without daughters ends in
 an outflow boundary condition. The pulmonary MPA -> (LPA, RPA) network of the
-study is :func:`pulmonary_network`.
+study is :func:`pulmonary_network`; the models take any network of its topology
+(:func:`check_study_topology`), chosen by :func:`study_network`.
 """
 
 from __future__ import annotations
@@ -12,9 +13,11 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
+from os import PathLike
 from pathlib import Path
 
 from .errors import ParameterError
+from .parameters import read_json
 
 
 @dataclass(frozen=True)
@@ -95,22 +98,50 @@ class Network:
         except ValueError:
             raise ParameterError(f"no vessel named {name!r}; vessels are {self.names}") from None
 
+    def to_dict(self) -> dict:
+        """The network as JSON-able data, read back by :meth:`from_dict`.
+
+        ``{"vessels": [{"name": ..., "length": ..., "radius": ..., "daughters":
+        [...]}, ...]}`` with lengths and radii in cm.
+        """
+        return {"vessels": [{"name": v.name, "length": v.length, "radius": v.radius,
+                             "daughters": list(v.daughters)} for v in self.vessels]}
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "network data") -> "Network":
+        """A network from the data of :meth:`to_dict` (``daughters`` may be left out).
+
+        Raises
+        ------
+        ParameterError
+            Naming ``source`` if a key is missing or a value has the wrong type.
+        """
+        try:
+            vessels = tuple(Vessel(str(v["name"]), float(v["length"]), float(v["radius"]),
+                                   tuple(int(d) for d in v.get("daughters", ())))
+                            for v in data["vessels"])
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ParameterError(
+                f"{source} must be {{\"vessels\": [{{\"name\": str, \"length\": cm, "
+                f"\"radius\": cm, \"daughters\": [int, ...]}}, ...]}}; "
+                f"{type(exc).__name__}: {exc}") from None
+        return cls(vessels)
+
     @classmethod
     def from_json(cls, path: str | Path) -> "Network":
-        """Read a network from a JSON file.
+        """Read a network from a JSON file holding :meth:`to_dict`'s data.
 
-        The file holds ``{"vessels": [{"name": ..., "length": ..., "radius": ...,
-        "daughters": [...]}, ...]}`` with lengths and radii in cm.
+        Raises
+        ------
+        ParameterError
+            Naming the file if it cannot be read, is not JSON or misses a key.
         """
-        data = json.loads(Path(path).read_text())
-        return cls(tuple(Vessel(v["name"], float(v["length"]), float(v["radius"]),
-                                tuple(v.get("daughters", ()))) for v in data["vessels"]))
+        source = f"the network file {str(path)!r}"
+        return cls.from_dict(read_json(path, source), source)
 
     def to_json(self, path: str | Path) -> None:
         """Write the network to a JSON file readable by :meth:`from_json`."""
-        vessels = [{"name": v.name, "length": v.length, "radius": v.radius,
-                    "daughters": list(v.daughters)} for v in self.vessels]
-        Path(path).write_text(json.dumps({"vessels": vessels}, indent=2) + "\n")
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
 
 def pulmonary_network() -> Network:
@@ -123,3 +154,50 @@ def pulmonary_network() -> Network:
         Vessel("LPA", 2.50, 0.90),
         Vessel("RPA", 5.75, 1.10),
     ))
+
+
+def check_study_topology(network: Network) -> Network:
+    """Check that a network has the study's topology and return it.
+
+    The models' parameters and the data sets assume three vessels: vessel 0
+    (the MPA's place) bifurcating into the terminal vessels 1 (index 1 of the
+    outlet parameters, the LPA's place) and 2 (index 2, the RPA's). Names,
+    lengths and radii may differ from :func:`pulmonary_network`.
+
+    Raises
+    ------
+    ParameterError
+        If the network has another topology.
+    """
+    shape = tuple(v.daughters for v in network.vessels)
+    if shape != ((1, 2), (), ()):
+        found = ", ".join(f"{v.name} -> {list(v.daughters)}" for v in network.vessels)
+        raise ParameterError(
+            "the models need the study's topology: 3 vessels, vessel 0 bifurcating into the "
+            f"terminal vessels 1 and 2 (daughters [1, 2], [], []); this network has {found}")
+    return network
+
+
+def study_network(network: None | str | PathLike | Network = None) -> Network:
+    """The network of a simulation: the built-in one, a :class:`Network` or a JSON file.
+
+    Parameters
+    ----------
+    network : None, path or Network
+        ``None`` for :func:`pulmonary_network`; a path to a file of
+        :meth:`Network.from_json`; or a network.
+
+    Raises
+    ------
+    ParameterError
+        For an unreadable file or a network without the study's topology
+        (:func:`check_study_topology`).
+    """
+    if network is None:
+        return pulmonary_network()
+    if isinstance(network, (str, PathLike)):
+        network = Network.from_json(network)
+    if not isinstance(network, Network):
+        raise ParameterError(f"network must be a Network or the path of a JSON network file, "
+                             f"got {type(network).__name__}")
+    return check_study_topology(network)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import SettingsError
+from ..network import Network, pulmonary_network
 from .grid import LOCATIONS
 from .settings import SolverSettings
 
@@ -70,6 +72,10 @@ class SimulationResult:
         The settings used.
     vessel_names : tuple of str
         Vessel names in index order.
+    locations : tuple of str
+        Names of the three output locations.
+    network : Network
+        The vessel network simulated.
     """
 
     t: np.ndarray
@@ -86,6 +92,7 @@ class SimulationResult:
     settings: SolverSettings = field(repr=False)
     vessel_names: tuple[str, ...] = ("MPA", "LPA", "RPA")
     locations: tuple[str, ...] = LOCATIONS
+    network: Network = field(default_factory=pulmonary_network, repr=False)
 
     def condensed(self) -> CondensedResult:
         """The 32-sample midpoint series of the study.
@@ -99,9 +106,11 @@ class SimulationResult:
                                self.area[:, 1, s])
 
     def to_npz(self, path) -> None:
-        """Write the arrays (and the parameters as ``param_names``/``param_values``) to ``path``."""
+        """Write the arrays (and the parameters as ``param_names``/``param_values``, the network
+        as the JSON text ``network`` of :meth:`Network.to_dict`) to ``path``."""
         np.savez(path, t=self.t, pressure=self.pressure, flow=self.flow, area=self.area, x=self.x,
                  cycles=self.cycles, converged=self.converged,
                  vessel_names=np.array(self.vessel_names), locations=np.array(self.locations),
                  param_names=np.array(list(self.params)),
-                 param_values=np.array(list(self.params.values()), dtype=float))
+                 param_values=np.array(list(self.params.values()), dtype=float),
+                 network=np.array(json.dumps(self.network.to_dict())))

@@ -8,8 +8,8 @@ from typing import Mapping
 import numpy as np
 
 from ..errors import ConvergenceError, SettingsError
-from ..network import Network, pulmonary_network
-from ..parameters import check_model, parameter_space
+from ..network import Network, study_network
+from ..parameters import Bounds, ParameterSpace, check_model, parameter_space
 from .acceleration import AndersonMixer
 from .engine import CycleEngine, Outlet, State
 from .grid import build_grid
@@ -24,7 +24,9 @@ from .windkessel import check_windkessel, windkessel_admittance
 def simulate(model: str, params: Mapping[str, float], *,
              inflow: None | str | PathLike | np.ndarray = None,
              settings: SolverSettings | None = None,
-             check_bounds: bool = True) -> SimulationResult:
+             check_bounds: bool = True,
+             network: None | str | PathLike | Network = None,
+             bounds: None | Bounds | ParameterSpace = None) -> SimulationResult:
     """Simulate the pulmonary network to periodic steady state.
 
     Parameters
@@ -45,7 +47,17 @@ def simulate(model: str, params: Mapping[str, float], *,
         Defaults to the model's fast preset (``"windkessel"`` or
         ``"structured-tree"``).
     check_bounds : bool
-        Reject parameters outside the study's sampling bounds.
+        Reject parameters outside the sampling bounds (``bounds``).
+    network : None, path or Network, optional
+        The vessels: ``None`` for :func:`hemolib.pulmonary_network`, a
+        :class:`~hemolib.network.Network` or a JSON network file
+        (:meth:`~hemolib.network.Network.from_json`), of the study's topology
+        (:func:`~hemolib.network.check_study_topology`).
+    bounds : mapping or ParameterSpace, optional
+        Sampling bounds of the bounds check: ``{name: (lower, upper)}`` in
+        natural units for some parameters (the others keep the study's) or a
+        parameter space (see :func:`hemolib.parameter_space`); default the
+        study's.
 
     Returns
     -------
@@ -76,9 +88,9 @@ def simulate(model: str, params: Mapping[str, float], *,
     """
     model = check_model(model)
     settings, samples = resolve_inflow(inflow, preset(model) if settings is None else settings)
-    values = dict(zip(parameter_space(model).names,
-                      parameter_space(model).validate(params, check_bounds).tolist()))
-    network = pulmonary_network()
+    space = parameter_space(model, bounds)
+    values = dict(zip(space.names, space.validate(params, check_bounds).tolist()))
+    network = study_network(network)
     grid = build_grid(network, settings, values["k1"], values["k2"], values["k3"])
     if model == "windkessel":
         if settings.inflow_wrap != "zero":
@@ -103,7 +115,7 @@ def simulate(model: str, params: Mapping[str, float], *,
         pressure=records[0], flow=records[1], area=records[2], x=grid.x_out,
         cycles=cycles, converged=converged, sse=tuple(sse),
         periodicity=periodicity, model=model, params=values,
-        settings=settings, vessel_names=network.names)
+        settings=settings, vessel_names=network.names, network=network)
 
 
 def _windkessel_outlets(network: Network, values: dict, settings: SolverSettings) -> list[Outlet]:
