@@ -3,6 +3,12 @@
 ``train.npz`` sits beside ``train.json``; the manifest records the model, the
 settings, the hemolib version and git commit, the design seed, sizes, timings
 and the sha256 of the npz, which :func:`load_dataset` verifies.
+
+The manifest also records the setup the simulations share (:func:`setup_record`:
+network, sampling bounds, period and the sha256 of the inflow), which
+:func:`check_same_setup` compares between data sets, stores and emulators.
+Manifests written before these were recorded stand for the built-in network
+and the study's bounds (:func:`setup_of`).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from .errors import DatasetError
+from .network import Network, pulmonary_network
 from .parameters import ParameterSpace, parameter_space
 
 QUANTITIES = ("pressure", "flow", "area")
@@ -75,8 +82,19 @@ class Dataset:
 
     @property
     def space(self) -> ParameterSpace:
-        """The model's parameter space."""
-        return parameter_space(self.model)
+        """The model's parameter space, with the sampling bounds of the manifest if it records
+        them (else the study's)."""
+        return parameter_space(self.model, self.manifest.get("bounds"))
+
+    @property
+    def network(self) -> Network:
+        """The network simulated: that of the manifest if it records one, else the built-in."""
+        return Network.from_dict(self.setup["network"], "the network of the manifest")
+
+    @property
+    def setup(self) -> dict[str, Any]:
+        """The setup of the simulations (:func:`setup_of` of the manifest)."""
+        return setup_of({"model": self.model} | self.manifest)
 
     @property
     def n_failed(self) -> int:
@@ -110,6 +128,97 @@ class Dataset:
                                           "n_failed": self.n_failed, "sha256": sha256(path)}
         atomic_write_text(manifest_path(path), json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         return path
+
+
+SETUP_KEYS = ("model", "network", "bounds", "period", "inflow_sha256")
+"""What simulations must share to belong to one study: :func:`setup_record`'s keys but the
+settings (which may be finer for some simulations)."""
+
+
+def array_sha256(array: np.ndarray) -> str:
+    """Hex sha256 digest of an array's float64 values (C order)."""
+    return hashlib.sha256(np.ascontiguousarray(array, dtype=float).tobytes()).hexdigest()
+
+
+def setup_record(model: str, settings, inflow: np.ndarray, network: Network,
+                 space: ParameterSpace) -> dict[str, Any]:
+    """The setup shared by the simulations of an ensemble, JSON-able.
+
+    Parameters
+    ----------
+    model : str
+        The model.
+    settings : SolverSettings
+        Solver settings (with the period of the inflow).
+    inflow : numpy.ndarray
+        The inflow samples simulated [mL/s] (of
+        :func:`hemolib.simulator.inflow.resolve_inflow`).
+    network : Network
+        The vessel network.
+    space : ParameterSpace
+        The parameter space whose bounds were sampled.
+
+    Returns
+    -------
+    dict
+        ``model``, ``settings`` (dict), ``period`` [s], ``inflow_sha256``
+        (:func:`array_sha256` of the samples), ``network``
+        (:meth:`Network.to_dict`) and ``bounds`` ({name: [lower, upper]}).
+    """
+    return {"model": model, "settings": settings.to_dict(), "period": float(settings.period),
+            "inflow_sha256": array_sha256(inflow), "network": network.to_dict(),
+            "bounds": space.bounds_dict()}
+
+
+def setup_of(record: dict[str, Any]) -> dict[str, Any]:
+    """The :data:`SETUP_KEYS` of a manifest, store design or emulator provenance.
+
+    A record written before the setup was recorded stands for the built-in
+    network and the study's bounds (with a ``model``), and the period of its
+    ``settings``; its inflow is unknown (left out).
+    """
+    setup = {key: record[key] for key in SETUP_KEYS if key in record}
+    if "model" in record:
+        setup.setdefault("network", pulmonary_network().to_dict())
+        setup.setdefault("bounds", parameter_space(record["model"]).bounds_dict())
+    if "settings" in record:
+        setup.setdefault("period", float(record["settings"]["period"]))
+    return setup
+
+
+def check_same_setup(first: dict[str, Any], second: dict[str, Any],
+                     names: tuple[str, str] = ("the first", "the second")) -> None:
+    """Check that two records (manifests, store designs, emulator provenance) share a setup.
+
+    The :data:`SETUP_KEYS` of both (:func:`setup_of`) are compared; one that
+    only one of them records (the inflow of an old manifest) is not.
+
+    Parameters
+    ----------
+    first, second : dict
+        The records.
+    names : pair of str
+        What the records are, for the message (e.g. ``("the emulators", "the data set")``).
+
+    Raises
+    ------
+    DatasetError
+        Naming each of model, network, bounds, period and inflow that differ,
+        with both values.
+    """
+    a, b = setup_of(first), setup_of(second)
+    differ = [key for key in SETUP_KEYS if key in a and key in b and a[key] != b[key]]
+    if differ:
+        labels = {"inflow_sha256": "inflow (sha256 of the samples)", "period": "period [s]"}
+        parts = [f"{labels.get(key, key)} {_compact(a[key])} in {names[0]} but "
+                 f"{_compact(b[key])} in {names[1]}" for key in differ]
+        raise DatasetError(f"{names[0]} and {names[1]} have different setups: "
+                           + "; ".join(parts) + "; use simulations of one setup")
+
+
+def _compact(value: Any) -> str:
+    """A setup value on one line: JSON for data, the value for a string or number."""
+    return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
 
 
 def parse_qoi(qoi: str) -> tuple[str, int]:

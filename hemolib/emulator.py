@@ -276,13 +276,20 @@ class EmulatorSet(Mapping):
         The parameter space.
     training_filter : str or None
         The filter the training samples passed (see :func:`training_mask`).
+    provenance : dict
+        The setup of the training simulations (:attr:`hemolib.datasets.Dataset.setup`:
+        model, network, bounds, period and, where recorded, the sha256 of the
+        inflow); compare it with a data set's by
+        :func:`hemolib.datasets.check_same_setup`. Empty when not fitted to a
+        data set.
     """
 
     def __init__(self, space: ParameterSpace, emulators: dict[str, PCAPCE],
-                 training_filter: str | None = None) -> None:
+                 training_filter: str | None = None, provenance: dict | None = None) -> None:
         self.space = space
         self._emulators = dict(emulators)
         self.training_filter = training_filter
+        self.provenance = dict(provenance or {})
         self._first = next(iter(self._emulators.values()))
         self._basis = self._first._basis()
         self._stacks: dict[tuple[str, ...], np.ndarray] = {}
@@ -354,6 +361,9 @@ def fit_emulators(dataset: Dataset, outputs: Sequence[str] = DEFAULT_OUTPUTS,
         See :func:`training_mask`.
     n_components, degree : int
         Passed to :class:`PCAPCE`.
+
+    The Legendre box is that of ``dataset.space`` (the sampling bounds of its
+    manifest), and the set's ``provenance`` is ``dataset.setup``.
     """
     check_outputs(outputs)
     mask = training_mask(dataset, training_filter)
@@ -362,12 +372,13 @@ def fit_emulators(dataset: Dataset, outputs: Sequence[str] = DEFAULT_OUTPUTS,
         quantity, vessel = parse_qoi(qoi)
         series[qoi] = getattr(dataset, quantity)[mask, vessel]
     return fit_emulator_set(dataset.space, dataset.params[mask], series, n_components, degree,
-                            training_filter)
+                            training_filter, dataset.setup)
 
 
 def fit_emulator_set(space: ParameterSpace, params: np.ndarray, series: Mapping[str, np.ndarray],
                      n_components: int = 5, degree: int = 5,
-                     training_filter: str | None = None) -> EmulatorSet:
+                     training_filter: str | None = None,
+                     provenance: dict | None = None) -> EmulatorSet:
     """One :class:`PCAPCE` per series, sharing one least-squares factorisation.
 
     Parameters
@@ -383,12 +394,14 @@ def fit_emulator_set(space: ParameterSpace, params: np.ndarray, series: Mapping[
         Passed to :class:`PCAPCE`.
     training_filter : {"default", None}
         The filter the samples passed (recorded in the set).
+    provenance : dict, optional
+        The setup of the training simulations (recorded in the set).
     """
     psi = _basis(space.dim, degree).evaluate(space.to_unit(params))
     solver = LeastSquares(psi)
     emulators = {qoi: PCAPCE(space, n_components, degree)._fit_basis(psi, np.asarray(y, float), solver)
                  for qoi, y in series.items()}
-    return EmulatorSet(space, emulators, training_filter)
+    return EmulatorSet(space, emulators, training_filter, provenance)
 
 
 def emulator_config(train_path, outputs: Sequence[str] = DEFAULT_OUTPUTS,

@@ -14,7 +14,8 @@ message; the run goes on.
 
 Store layout::
 
-    store/design.json      model, settings, inflow, sha256 of the design
+    store/design.json      model, settings, period, network, bounds, sha256 of the inflow
+                           and of the design (parameters and inflow)
     store/design.npy       the (N, P) parameter table
     store/chunk-000123.npz rows 123*C .. 123*C + C-1 (C = chunk size)
 """
@@ -35,10 +36,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from . import __version__
-from .datasets import (OUTCOMES, QUANTITIES, Dataset, atomic_save, atomic_savez, atomic_write_text,
-                       git_commit)
+from .datasets import (OUTCOMES, QUANTITIES, SETUP_KEYS, Dataset, atomic_save, atomic_savez,
+                       atomic_write_text, git_commit, setup_of, setup_record)
 from .errors import DatasetError, HemolibError
-from .parameters import check_model, parameter_space
+from .network import Network, study_network
+from .parameters import Bounds, ParameterSpace, check_model, parameter_space
 from .simulator import SolverSettings, preset, simulate
 from .simulator.inflow import resolve_inflow
 from .simulator.result import CONDENSED_SAMPLES, condensed_slice
@@ -52,6 +54,8 @@ class _Task:
     settings: SolverSettings
     inflow: np.ndarray
     params: np.ndarray
+    network: Network
+    space: ParameterSpace
 
 
 def _simulate_chunk(task: _Task) -> dict[str, np.ndarray]:
@@ -61,12 +65,11 @@ def _simulate_chunk(task: _Task) -> dict[str, np.ndarray]:
     out = {q: np.full(shape, np.nan) for q in QUANTITIES}
     out.update(ok=np.zeros(n, bool), error=np.full(n, "", dtype=object),
                cycles=np.full(n, -1), seconds=np.zeros(n))
-    space = parameter_space(task.model)
     for i, row in enumerate(task.params):
         start = time.perf_counter()
         try:
-            result = simulate(task.model, space.as_dict(row), inflow=task.inflow,
-                              settings=task.settings)
+            result = simulate(task.model, task.space.as_dict(row), inflow=task.inflow,
+                              settings=task.settings, network=task.network, bounds=task.space)
         except HemolibError as exc:
             out["error"][i] = f"{type(exc).__name__}: {exc}"
         else:
@@ -90,12 +93,18 @@ def _design_record(model: str, params: np.ndarray, settings: SolverSettings,
 
 
 def _open_store(store: Path, record: dict, params: np.ndarray) -> None:
-    """Create the store, or check that an existing one holds the same design."""
+    """Create the store, or check that an existing one holds the same design.
+
+    A store written before the setup was recorded stands for the built-in
+    network and the study's bounds (:func:`hemolib.datasets.setup_of`); its
+    inflow is checked by ``design_sha256``.
+    """
     store.mkdir(parents=True, exist_ok=True)
     design = store / "design.json"
     if design.exists():
         existing = json.loads(design.read_text())
-        changed = [k for k in record if existing.get(k) != record[k]]
+        existing = setup_of(existing) | existing
+        changed = [k for k in record if k in existing and existing[k] != record[k]]
         if changed:
             raise DatasetError(
                 f"the store {str(store)!r} holds a different ensemble ({', '.join(changed)} "
@@ -123,7 +132,9 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
                  executor: cf.Executor | None = None, progress: bool = True,
                  settings: SolverSettings | None = None, inflow=None, workers: int | None = None,
                  chunk_size: int | None = None, seed: int | None = None,
-                 out: str | os.PathLike | None = None) -> Dataset:
+                 out: str | os.PathLike | None = None,
+                 network: None | str | os.PathLike | Network = None,
+                 bounds: None | Bounds | ParameterSpace = None) -> Dataset:
     """Simulate every row of a parameter table; resumable and parallel.
 
     Parameters
@@ -156,6 +167,16 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
         Seed of the design, recorded in the manifest.
     out : path, optional
         Where to write the assembled data set (npz + manifest).
+    network : None, path or Network, optional
+        The vessels of every simulation, as for :func:`hemolib.simulate`
+        (default the built-in network).
+    bounds : mapping or ParameterSpace, optional
+        Sampling bounds of the design, as for :func:`hemolib.simulate`: rows
+        outside them fail with a BoundsError (default the study's).
+
+    The store's ``design.json`` and the data set's manifest record the setup
+    (:func:`hemolib.datasets.setup_record`: network, bounds, period and the
+    sha256 of the inflow samples).
 
     Returns
     -------
@@ -165,10 +186,13 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
     Raises
     ------
     DatasetError
-        If the store holds a different design, or workers kept dying.
+        If the store holds a different design or setup, or workers kept dying.
+    ParameterError
+        For invalid bounds or network.
     """
     model = check_model(model)
-    space = parameter_space(model)
+    space = parameter_space(model, bounds)
+    network = study_network(network)
     params = np.asarray(params_table, dtype=float)
     if params.ndim != 2 or params.shape[1] != space.dim:
         raise DatasetError(f"params_table must have shape (N, {space.dim}) with columns "
@@ -178,14 +202,15 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
     n = params.shape[0]
     store = Path(store)
     chunk_size = chunk_size or _stored_chunk_size(store) or max(1, min(50, -(-n // (4 * workers))))
-    record = _design_record(model, params, settings, samples, chunk_size)
+    setup = setup_record(model, settings, samples, network, space)
+    record = _design_record(model, params, settings, samples, chunk_size) | setup
     _open_store(store, record, params)
     n_chunks = -(-n // chunk_size)
 
     def tasks(indices: Iterable[int]):
         for i in indices:
             rows = params[i * chunk_size: (i + 1) * chunk_size]
-            yield i, _Task(model, settings, samples, rows)
+            yield i, _Task(model, settings, samples, rows, network, space)
 
     start = time.perf_counter()
     missing = _missing_chunks(store, n_chunks)
@@ -207,7 +232,7 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
     finally:
         bar.close()
     dataset = assemble(store, n_chunks)
-    manifest = dataset.manifest | {
+    manifest = dataset.manifest | setup | {
         "settings_preset": settings.name, "hemolib_version": __version__,
         "git_commit": git_commit(), "seed": seed, "wall_time_s": round(time.perf_counter() - start, 3),
         "cpu_time_s": round(float(dataset.seconds.sum()), 3), "chunk_size": chunk_size}
@@ -240,6 +265,7 @@ def assemble(store: str | os.PathLike, n_chunks: int | None = None) -> Dataset:
     merged = {k: np.concatenate([p[k] for p in parts]) for k in OUTCOMES}
     settings = SolverSettings.from_dict(record["settings"])
     t = settings.output_times[condensed_slice(settings.outputs_per_period)]
+    setup = {k: record[k] for k in SETUP_KEYS if k in record and k != "model"}
     space = parameter_space(record["model"])
     return Dataset(model=record["model"], params=params, param_names=space.names, t=t,
-                   manifest={"settings": record["settings"]}, **merged)
+                   manifest={"settings": record["settings"]} | setup, **merged)

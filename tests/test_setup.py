@@ -1,4 +1,4 @@
-"""Custom networks and sampling bounds reach the simulator."""
+"""Custom networks and sampling bounds end to end, and setup records."""
 
 from __future__ import annotations
 
@@ -9,9 +9,13 @@ import numpy as np
 import pytest
 
 from helpers import coarse_windkessel
-from hemolib import BoundsError, ParameterError, parameter_space, simulate
+from hemolib import BoundsError, DatasetError, ParameterError, parameter_space, simulate
+from hemolib.datasets import check_same_setup, load_dataset, setup_record
+from hemolib.emulator import fit_emulators
+from hemolib.ensemble import run_ensemble
 from hemolib.network import Network, Vessel, pulmonary_network, study_network
 from hemolib.parameters import read_bounds
+from hemolib.simulator.inflow import inflow_samples
 
 COARSE = coarse_windkessel()
 PARAMS = {"k1": 1e7, "k2": -20, "k3": 1e5, "Rp1": 2, "Rp2": 2, "Rd1": 8, "Rd2": 8,
@@ -61,10 +65,14 @@ def test_the_default_network_is_the_builtin_one():
      Vessel("L1", 1.0, 0.5), Vessel("L2", 1.0, 0.5)),
     (Vessel("MPA", 4.3, 1.35, (2, 1)), Vessel("L", 2.5, 0.9), Vessel("R", 5.75, 1.1)),
 ])
-def test_a_network_of_another_topology_is_refused(vessels):
+def test_a_network_of_another_topology_is_refused(vessels, tmp_path):
     network = Network(vessels)
     with pytest.raises(ParameterError, match="the models need the study's topology: 3 vessels"):
         simulate("windkessel", PARAMS, settings=COARSE, network=network)
+    network.to_json(tmp_path / "net.json")
+    with pytest.raises(ParameterError, match="study's topology"):
+        run_ensemble("windkessel", parameter_space("windkessel").sample(1, 0),
+                     store=tmp_path / "store", network=tmp_path / "net.json", progress=False)
 
 
 @pytest.mark.parametrize("text, message", [
@@ -148,3 +156,129 @@ def test_simulate_checks_the_custom_bounds():
     with pytest.raises(BoundsError, match=r"bounds \[0.5, 10\]"):
         simulate("windkessel", inside_custom_only, settings=COARSE)
     assert simulate("windkessel", inside_custom_only, settings=COARSE, bounds=BOUNDS).converged
+
+
+# ensembles -------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def custom_ensemble(tmp_path_factory):
+    """Three samples of the custom bounds on the longer-RPA network, saved and its store."""
+    folder = tmp_path_factory.mktemp("custom")
+    space = parameter_space("windkessel", BOUNDS)
+    params = space.sample(3, seed=4)
+    params[0, 3] = 11.0  # outside the study's bounds, inside the custom ones
+    dataset = run_ensemble("windkessel", params, store=folder / "store", settings=COARSE,
+                           network=longer_rpa(), bounds=BOUNDS, workers=1, progress=False,
+                           out=folder / "d.npz")
+    return folder, params, dataset
+
+
+def test_an_ensemble_records_its_network_and_bounds(custom_ensemble):
+    folder, params, dataset = custom_ensemble
+    assert dataset.ok.all()
+    expected = setup_record("windkessel", COARSE, inflow_samples(None, COARSE), longer_rpa(),
+                            parameter_space("windkessel", BOUNDS))
+    design = json.loads((folder / "store" / "design.json").read_text())
+    loaded = load_dataset(folder / "d.npz")
+    for record in (design, dataset.manifest, loaded.manifest):
+        for key in ("network", "bounds", "period", "inflow_sha256", "settings"):
+            assert record[key] == json.loads(json.dumps(expected[key])), key
+    assert loaded.manifest["bounds"]["Rp1"] == [1.0, 12.0]
+    assert loaded.manifest["period"] == pytest.approx(0.9)
+    assert loaded.space == parameter_space("windkessel", BOUNDS)
+    assert loaded.network == longer_rpa() and dataset.network == longer_rpa()
+    one = simulate("windkessel", loaded.space.as_dict(params[0]), settings=COARSE,
+                   network=loaded.network, bounds=loaded.space)
+    np.testing.assert_allclose(loaded.pressure[0], one.condensed().pressure, rtol=1e-12)
+
+
+def test_a_store_of_another_network_or_bounds_is_refused(custom_ensemble):
+    folder, params, _ = custom_ensemble
+    with pytest.raises(DatasetError, match=r"holds a different ensemble \(network changed\)"):
+        run_ensemble("windkessel", params, store=folder / "store", settings=COARSE,
+                     bounds=BOUNDS, workers=1, progress=False)
+    with pytest.raises(DatasetError, match=r"\(bounds changed\)"):
+        run_ensemble("windkessel", params, store=folder / "store", settings=COARSE,
+                     network=longer_rpa(), bounds=BOUNDS | {"Rp1": (1.0, 13.0)}, workers=1,
+                     progress=False)
+
+
+def test_an_old_store_without_the_setup_resumes(tmp_path):
+    """A store written before the setup was recorded stands for the built-in network and the
+    study's bounds: it resumes with them and is refused with another network."""
+    params = parameter_space("windkessel").sample(2, seed=8)
+    store = tmp_path / "store"
+    first = run_ensemble("windkessel", params, store=store, settings=COARSE, workers=1,
+                         chunk_size=1, progress=False)
+    design = store / "design.json"
+    old = {k: v for k, v in json.loads(design.read_text()).items()
+           if k in ("model", "n_samples", "chunk_size", "settings", "design_sha256")}
+    design.write_text(json.dumps(old))
+    (store / "chunk-000001.npz").unlink()
+    again = run_ensemble("windkessel", params, store=store, settings=COARSE, workers=1,
+                         progress=False)
+    np.testing.assert_array_equal(again.pressure, first.pressure)
+    assert again.manifest["network"] == pulmonary_network().to_dict()
+    with pytest.raises(DatasetError, match=r"\(network changed\)"):
+        run_ensemble("windkessel", params, store=store, settings=COARSE, network=longer_rpa(),
+                     workers=1, progress=False)
+
+
+# setups ----------------------------------------------------------------------------------
+
+
+def base_setup(**changes) -> dict:
+    """The setup record of the built-in network, the study's bounds and the coarse settings,
+    with some of its arguments changed."""
+    args = dict(model="windkessel", settings=COARSE, inflow=inflow_samples(None, COARSE),
+                network=pulmonary_network(), space=parameter_space("windkessel")) | changes
+    return setup_record(**args)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"network": longer_rpa()}, "network .*RPA\\+.* in the emulators but .* in the data set"),
+    ({"space": parameter_space("windkessel", BOUNDS)}, "bounds .*12.0"),
+    ({"inflow": 1.1 * inflow_samples(None, COARSE)}, "inflow \\(sha256 of the samples\\) [0-9a-f]{64}"),
+    ({"settings": dataclasses.replace(COARSE, period=0.8)}, "period \\[s\\] 0.8 in the emulators "
+                                                           "but 0.9 in the data set"),
+])
+def test_a_setup_mismatch_is_named(changes, message):
+    reference = base_setup()
+    check_same_setup(reference, base_setup(), ("the emulators", "the data set"))
+    with pytest.raises(DatasetError, match=message) as info:
+        check_same_setup(base_setup(**changes), reference, ("the emulators", "the data set"))
+    assert str(info.value).count(" in the emulators but ") == 1
+
+
+def test_settings_alone_do_not_make_another_setup():
+    check_same_setup(base_setup(settings=dataclasses.replace(COARSE, cycle_tolerance=1e-7)),
+                     base_setup())
+
+
+def test_a_manifest_without_the_setup_is_the_study_setup():
+    """Old manifests (the shipped data's) stand for the built-in network and the study's bounds;
+    their inflow is unknown and not compared."""
+    old = {"model": "windkessel", "settings": COARSE.to_dict(), "sha256": "0" * 64}
+    check_same_setup(old, base_setup(inflow=2 * inflow_samples(None, COARSE)))
+    with pytest.raises(DatasetError, match="network"):
+        check_same_setup(old, base_setup(network=longer_rpa()))
+    with pytest.raises(DatasetError, match="bounds"):
+        check_same_setup(old, base_setup(space=parameter_space("windkessel", BOUNDS)))
+
+
+def test_emulators_record_the_setup_and_use_the_bounds_of_their_data_set(small_dataset,
+                                                                          custom_ensemble):
+    emulators = fit_emulators(small_dataset, outputs=("P1",), degree=2)
+    assert emulators.space == parameter_space("windkessel")
+    assert emulators.provenance["network"] == pulmonary_network().to_dict()
+    assert set(emulators.provenance) == {"model", "network", "bounds", "period", "inflow_sha256"}
+    check_same_setup(emulators.provenance, small_dataset.manifest)
+    with pytest.raises(DatasetError, match="network"):
+        check_same_setup(emulators.provenance, custom_ensemble[2].manifest)
+    wider = parameter_space("windkessel").bounds_dict() | {"Rp1": [0.25, 12.0]}
+    relabelled = dataclasses.replace(small_dataset, manifest=small_dataset.manifest
+                                     | {"bounds": wider})
+    wide = fit_emulators(relabelled, outputs=("P1",), degree=2)
+    assert wide.space.bounds_dict() == wider and wide.provenance["bounds"] == wider
+    assert not np.allclose(wide["P1"].coefficients_, emulators["P1"].coefficients_)
