@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from .errors import BoundsError, HemolibError, ParameterError
-from .parameters import MODELS, parameter_space, unit_text
+from .parameters import MODELS, parameter_space, read_bounds, unit_text
 from .simulator import PRESETS, preset, simulate
 
 DEMO_PARAMETERS = {
@@ -70,6 +70,24 @@ def _parse_params(items: list[str]) -> dict[str, float]:
     return params
 
 
+def _bounds(args: argparse.Namespace) -> dict | None:
+    """The sampling bounds of ``--bounds FILE`` (None without it)."""
+    return read_bounds(args.bounds) if args.bounds else None
+
+
+def _add_setup_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--network`` and ``--bounds``, shared by ``simulate`` and ``ensemble``."""
+    parser.add_argument("--network", metavar="FILE.json",
+                        help='vessel network {"vessels": [{"name": ..., "length": cm, "radius": '
+                             'cm, "daughters": [...]}, ...]} of the study\'s topology (vessel 0 '
+                             'bifurcating into the terminal vessels 1 and 2, whose outlet '
+                             'parameters are those of index 1 and 2); default: the built-in '
+                             'MPA (4.30 cm, r 1.35 cm), LPA (2.50, 0.90), RPA (5.75, 1.10)')
+    parser.add_argument("--bounds", metavar="FILE.json",
+                        help='sampling bounds {"NAME": [lower, upper], ...} in natural units for '
+                             "any of the parameters (k1, k3 > 0); the others keep the study's")
+
+
 def _summary(result) -> dict:
     c = result.condensed()
     return {
@@ -88,7 +106,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     try:
         result = simulate(args.model, _parse_params(args.param), inflow=args.inflow,
-                          settings=settings, check_bounds=not args.no_bounds)
+                          settings=settings, check_bounds=not args.no_bounds,
+                          network=args.network, bounds=_bounds(args))
     except BoundsError as exc:
         raise exc.spelled("--no-bounds") from None
     elapsed = time.perf_counter() - start
@@ -105,7 +124,8 @@ def cmd_ensemble(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     store = Path(args.store) if args.store else out.with_suffix(".store")
-    params = parameter_space(args.model).sample(args.n, seed=args.seed)
+    space = parameter_space(args.model, _bounds(args))
+    params = space.sample(args.n, seed=args.seed)
     settings = preset(args.preset or args.model)
     executor, client = None, None
     if args.scheduler:
@@ -118,7 +138,8 @@ def cmd_ensemble(args: argparse.Namespace) -> int:
     try:
         dataset = run_ensemble(args.model, params, store=store, executor=executor,
                                settings=settings, inflow=args.inflow, workers=args.workers,
-                               seed=args.seed, out=out, progress=not args.quiet)
+                               seed=args.seed, out=out, progress=not args.quiet,
+                               network=args.network, bounds=space)
     finally:
         if client is not None:
             client.close()
@@ -209,14 +230,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--preset", choices=PRESETS,
                      help="solver settings preset (default: the model's fast preset)")
     sim.add_argument("--no-bounds", action="store_true",
-                     help="allow parameters outside the study's sampling bounds")
+                     help="allow parameters outside the sampling bounds (--bounds, else the study's)")
+    _add_setup_arguments(sim)
     sim.add_argument("--out", required=True, metavar="FILE.npz", help="output file")
     sim.set_defaults(func=cmd_simulate)
 
     ens = sub.add_parser(
         "ensemble", help="simulate a Latin-hypercube design in parallel, resumably",
-        description="Sample N parameter sets by Latin hypercube over the study's bounds (k1, k3 "
-                    "log-uniform), simulate them on local processes or a Dask cluster and write "
+        description="Sample N parameter sets by Latin hypercube over the study's bounds (or "
+                    "those of --bounds; k1, k3 log-uniform), simulate them on local processes or a Dask cluster and write "
                     "the condensed midpoint series as OUT (npz) with a JSON manifest beside it. "
                     "Finished chunks are kept in the store folder; rerunning the same command "
                     "resumes.")
@@ -231,6 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     ens.add_argument("--preset", choices=PRESETS, help="solver settings preset (default: the model's)")
     ens.add_argument("--inflow", metavar="FILE", help="inflow file, as for simulate (default: "
                      "built-in pulse)")
+    _add_setup_arguments(ens)
     ens.add_argument("--quiet", action="store_true", help="no progress bar")
     ens.set_defaults(func=cmd_ensemble)
 

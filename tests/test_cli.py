@@ -53,6 +53,45 @@ def test_simulate_names_its_own_bounds_switch(tmp_path, capsys):
         "the sampling bounds [1e-05, 1.2]; pass --no-bounds to simulate outside them\n")
 
 
+def _setup_files(tmp_path):
+    """A network file (the RPA 20 % longer) and a bounds file (CT1 up to 6)."""
+    from hemolib import Network, Vessel, pulmonary_network
+
+    mpa, lpa, rpa = pulmonary_network().vessels
+    network = Network((mpa, lpa, Vessel("RPA", 1.2 * rpa.length, rpa.radius)))
+    network.to_json(tmp_path / "net.json")
+    (tmp_path / "bounds.json").write_text(json.dumps({"CT1": [1e-5, 6.0]}))
+    return network, ["--network", str(tmp_path / "net.json"),
+                     "--bounds", str(tmp_path / "bounds.json")]
+
+
+def test_simulate_with_a_network_and_bounds_files(tmp_path, capsys):
+    network, options = _setup_files(tmp_path)
+    args = ["simulate", "--model", "windkessel", "--out", str(tmp_path / "r.npz"), *options]
+    for name, value in (DEMO_PARAMETERS["windkessel"] | {"CT1": 5.0}).items():
+        args += ["--param", f"{name}={value}"]
+    assert main(args) == 0  # CT1 = 5 is inside the bounds of the file
+    with np.load(tmp_path / "r.npz") as data:
+        assert json.loads(str(data["network"])) == network.to_dict()
+    (tmp_path / "net.json").write_text("{")
+    assert main(args) == 2
+    assert "net.json' is not valid JSON" in capsys.readouterr().err
+
+
+def test_ensemble_with_a_network_and_bounds_files(tmp_path):
+    from hemolib import load_dataset, parameter_space
+
+    network, options = _setup_files(tmp_path)
+    out = tmp_path / "d.npz"
+    assert main(["ensemble", "--model", "windkessel", "--n", "2", "--seed", "3", "--out", str(out),
+                 "--workers", "1", "--quiet", *options]) == 0
+    ds = load_dataset(out)
+    assert ds.network == network and ds.manifest["bounds"]["CT1"] == [1e-5, 6.0]
+    space = parameter_space("windkessel", {"CT1": (1e-5, 6.0)})
+    assert ds.space == space
+    np.testing.assert_array_equal(ds.params, space.sample(2, seed=3))
+
+
 def test_help_documents_units(capsys, monkeypatch):
     monkeypatch.setenv("COLUMNS", "1000")  # one line per option: no wrapping inside a unit
     with pytest.raises(SystemExit):
@@ -60,7 +99,8 @@ def test_help_documents_units(capsys, monkeypatch):
     text = capsys.readouterr().out
     for entry in ("k1 [g cm^-1 s^-2]", "rmin [cm]", "alpha [dimensionless]",
                   "CT1 [non-dimensional, x 9.66e-4 cm^5/dyn] in [1e-05, 1.2]",
-                  "Rd2 [non-dimensional, x 103.5 dyn s cm^-5]"):
+                  "Rd2 [non-dimensional, x 103.5 dyn s cm^-5]", '"length": cm, "radius": cm',
+                  '{"NAME": [lower, upper], ...} in natural units'):
         assert entry in text
     assert "1 (x" not in text
 
