@@ -2,7 +2,7 @@
 
 Simulate pulse waves in the main, left and right pulmonary arteries with
 Windkessel or structured-tree outlets (:func:`simulate`), run ensembles
-(:func:`run_ensemble`, :func:`load_dataset`), build PCA-PCE emulators
+(:func:`run_ensemble`, :func:`load_dataset`, :func:`cached_ensembles`), build PCA-PCE emulators
 (:func:`fit_emulators`), compute Sobol' indices (:func:`sobol_indices`,
 :func:`pointwise_sobol`) and profile likelihoods
 (:mod:`hemolib.identifiability`).
@@ -23,6 +23,7 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "Dataset": "datasets", "load_dataset": "datasets", "run_ensemble": "ensemble",
+    "cached_ensembles": "ensemble_cache",
     "PCAPCE": "emulator", "fit_emulators": "emulator",
     "pointwise_sobol": "sensitivity", "sobol_indices": "sensitivity",
 }

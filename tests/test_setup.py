@@ -1,4 +1,4 @@
-"""Custom networks and sampling bounds end to end, and setup records."""
+"""Custom networks and sampling bounds end to end, setup records and cached ensembles."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from hemolib import BoundsError, DatasetError, ParameterError, parameter_space, 
 from hemolib.datasets import check_same_setup, load_dataset, setup_record
 from hemolib.emulator import fit_emulators
 from hemolib.ensemble import run_ensemble
+from hemolib.ensemble_cache import cached_ensembles
 from hemolib.network import Network, Vessel, pulmonary_network, study_network
 from hemolib.parameters import read_bounds
 from hemolib.simulator.inflow import inflow_samples
@@ -282,3 +283,66 @@ def test_emulators_record_the_setup_and_use_the_bounds_of_their_data_set(small_d
     wide = fit_emulators(relabelled, outputs=("P1",), degree=2)
     assert wide.space.bounds_dict() == wider and wide.provenance["bounds"] == wider
     assert not np.allclose(wide["P1"].coefficients_, emulators["P1"].coefficients_)
+
+
+# cached ensembles --------------------------------------------------------------------------
+
+
+def test_cached_ensembles_simulate_once_per_setup(tmp_path, monkeypatch):
+    import hemolib.ensemble_cache as cache_module
+
+    cache = tmp_path / "cache"
+    kwargs = dict(settings=COARSE, n_train=4, n_validation=3, workers=1, progress=False,
+                  bounds=BOUNDS)
+    train, validation = cached_ensembles("windkessel", cache, **kwargs)
+    folders = list(cache.iterdir())
+    assert len(folders) == 1 and folders[0].name.startswith("windkessel-")
+    assert len(folders[0].name) == len("windkessel-") + 12
+    names = {p.name for p in folders[0].iterdir()}
+    assert {"setup.json", "train.npz", "train.json", "validation.npz", "validation.json",
+            "train.store", "validation.store"} <= names
+    setup = json.loads((folders[0] / "setup.json").read_text())
+    assert setup["n_train"] == 4 and setup["n_validation"] == 3 and setup["seeds"] == [1, 5]
+    assert setup["bounds"]["Rp1"] == [1.0, 12.0]
+    assert len(train) == 4 and len(validation) == 3 and train.ok.all()
+    space = parameter_space("windkessel", BOUNDS)
+    np.testing.assert_array_equal(train.params, space.sample(4, 1))
+    np.testing.assert_array_equal(validation.params, space.sample(3, 5))
+    assert train.manifest["inflow_sha256"] == setup["inflow_sha256"]
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("a cached setup must not be simulated again")
+
+    monkeypatch.setattr(cache_module, "run_ensemble", no_simulation)
+    again, again_validation = cached_ensembles("windkessel", cache, **kwargs)
+    np.testing.assert_array_equal(again.pressure, train.pressure)
+    np.testing.assert_array_equal(again_validation.flow, validation.flow)
+    assert again.space == space
+    monkeypatch.undo()
+
+    louder = 1.1 * inflow_samples(None, COARSE)
+    other, _ = cached_ensembles("windkessel", cache, inflow=louder, **kwargs)
+    assert len(list(cache.iterdir())) == 2
+    assert other.manifest["inflow_sha256"] != train.manifest["inflow_sha256"]
+    np.testing.assert_array_equal(other.params, train.params)
+    assert not np.allclose(other.flow, train.flow)
+    with pytest.raises(DatasetError, match="different setups: inflow"):
+        check_same_setup(train.manifest, other.manifest)
+
+
+def test_cached_ensembles_resume_an_interrupted_call(tmp_path):
+    cache = tmp_path / "cache"
+    kwargs = dict(settings=COARSE, n_train=2, n_validation=2, workers=1, progress=False)
+    train, _ = cached_ensembles("windkessel", cache, **kwargs)
+    folder = next(cache.iterdir())
+    (folder / "validation.npz").unlink()
+    (folder / "validation.json").unlink()
+    chunks = sorted((folder / "validation.store").glob("chunk-*.npz"))
+    chunks[-1].unlink()
+    kept = {p: p.stat().st_mtime_ns for p in chunks[:-1]}
+    _, validation = cached_ensembles("windkessel", cache, **kwargs)
+    assert len(validation) == 2 and validation.ok.all()
+    assert {p: p.stat().st_mtime_ns for p in kept} == kept
+    (folder / "setup.json").write_text("{}")
+    with pytest.raises(DatasetError, match="records another setup"):
+        cached_ensembles("windkessel", cache, **kwargs)
