@@ -32,7 +32,7 @@ Units match ignoring case and whitespace, with ``^2``, ``2`` and ``²`` alike
 Periodic resampling
 -------------------
 Time runs from the start of a cardiac cycle, so a sample at t lies at phase
-t mod T. :func:`periodic_fit` fits one truncated Fourier series by least
+t mod T. :func:`periodic_fit` (:func:`periodic_smoother`) fits one truncated Fourier series by least
 squares to all (phase, value) pairs and evaluates it at the model's instants:
 one cycle is resampled, several are averaged (and noise smoothed). It has K
 harmonics, the least of :data:`MAX_HARMONICS`, floor((n_c - 1)/2) and the
@@ -49,7 +49,7 @@ import re
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -102,6 +102,12 @@ def _factor(quantity: str, unit: str, where: str) -> float:
     return _LOOKUP[quantity][_spelling(unit)]
 
 
+def unit_factor(quantity: str, unit: str) -> float:
+    """The factor taking a value of ``quantity`` in ``unit`` (any accepted spelling of
+    :data:`CONVERSIONS`) to hemolib's unit: ``unit_factor("pressure", "kPa")`` = 7.50062."""
+    return _factor(quantity, unit, "unit")
+
+
 def _period(period: float) -> float:
     """``period`` [s] as a float, checked to be positive."""
     if not (np.isfinite(float(period)) and float(period) > 0):
@@ -138,6 +144,12 @@ class Measurements:
         The file read.
     units : dict
         {column: unit as written in the file}, ``"t"`` included.
+    times : numpy.ndarray
+        (n,) the file's sample times [s].
+    samples : dict
+        {qoi: (n,) the file's values} in mmHg, mL/s or cm^2.
+    smoother : numpy.ndarray
+        (T, n) the resampling :func:`periodic_smoother`: ``series = smoother @ samples``.
     """
 
     period: float
@@ -146,6 +158,23 @@ class Measurements:
     noise: dict[str, tuple[str, float]]
     source: Path
     units: dict[str, str]
+    times: np.ndarray
+    samples: dict[str, np.ndarray]
+    smoother: np.ndarray
+
+    @property
+    def noise_shape(self) -> np.ndarray:
+        """(T, T) S S^T: independent sample errors of standard deviation sd give the
+        resampled series the covariance sd^2 S S^T (S the :attr:`smoother`)."""
+        return self.smoother @ self.smoother.T
+
+    def sd(self, qoi: str) -> float | None:
+        """The noise standard deviation of one sample of ``qoi`` in its hemolib unit (a
+        relative level times the largest |sample|), or None when not given."""
+        if qoi not in self.noise:
+            return None
+        kind, value = self.noise[qoi]
+        return value if kind == "absolute" else value * float(np.max(np.abs(self.samples[qoi])))
 
     def describe(self) -> dict:
         """Plain data: source, period [s], number of instants, each series' file unit and range."""
@@ -157,7 +186,8 @@ class Measurements:
 
 
 def read_measurements(path: str | PathLike, period: float, instants: np.ndarray | None = None,
-                      noise: str | Sequence[str] | None = None) -> Measurements:
+                      noise: str | Sequence[str] | Mapping[str, str] | None = None
+                      ) -> Measurements:
     """Read measured waveforms from a CSV file (format, units, method: the module docstring).
 
     Parameters
@@ -177,24 +207,43 @@ def read_measurements(path: str | PathLike, period: float, instants: np.ndarray 
     instants = analysis_instants(period) if instants is None else np.asarray(instants, dtype=float)
     columns, units, where = _read_table(path, MEASURABLE, MEASUREMENTS_EXAMPLE)
     names = [name for name in columns if name != "t"]
-    values = periodic_fit(columns["t"], np.column_stack([columns[name] for name in names]), period,
-                          instants, f"{where}, column{'s' * (len(names) > 1)} {', '.join(names)}")
+    smoother = periodic_smoother(columns["t"], period, instants,
+                                 f"{where}, column{'s' * (len(names) > 1)} {', '.join(names)}")
+    _check_whole_cycles(columns["t"], period, where)
     levels = parse_noise(noise) if noise else {}
     unmeasured = [qoi for qoi in levels if qoi not in names]
     if unmeasured:
         raise MeasurementError(f"noise is given for {', '.join(unmeasured)}, which {where} does "
                                f"not measure; give noise only for {', '.join(names)}")
-    return Measurements(period, instants, {name: values[:, i] for i, name in enumerate(names)},
-                        levels, Path(path), units)
+    return Measurements(period, instants, {name: smoother @ columns[name] for name in names},
+                        levels, Path(path), units, columns["t"],
+                        {name: columns[name] for name in names}, smoother)
 
 
-def parse_noise(spec: str | Sequence[str]) -> dict[str, tuple[str, float]]:
-    """Noise standard deviations from ``"P1=2mmHg, Q2=5%, A2=0.05cm^2"`` (or a list of items).
+def _check_whole_cycles(t: np.ndarray, period: float, where: str) -> None:
+    """Raise :class:`MeasurementError` unless the samples at times ``t`` [s] span a whole number
+    of periods [s] to within one median sample spacing (the span of n samples being
+    t_n - t_1 plus that spacing): samples of another heart rate than the inflow's."""
+    spacing = float(np.median(np.diff(t)))
+    span = float(t[-1] - t[0]) + spacing
+    cycles = max(1, round(span / period))
+    if abs(span - cycles * period) > spacing:
+        raise MeasurementError(f"{where}: the samples span {span:.4g} s, {span / period:.3g} periods "
+                               f"of {period:g} s (the inflow's); a measurements file holds whole "
+                               "cycles of the inflow's period: check the inflow file and the "
+                               "time column")
+
+
+def parse_noise(spec: str | Sequence[str] | Mapping[str, str]) -> dict[str, tuple[str, float]]:
+    """Noise standard deviations from ``"P1=2mmHg, Q2=5%, A2=0.05cm^2"``, a list of such items
+    or a mapping ``{"P1": "2mmHg", "Q2": "5%"}``.
 
     A value with a unit of its quantity (:data:`CONVERSIONS`) is an absolute
     standard deviation, returned as ("absolute", sd in hemolib's unit); a
     percentage is relative to the series' maximum |y|: ("relative", fraction).
     """
+    if isinstance(spec, Mapping):
+        spec = [f"{qoi}={value}" for qoi, value in spec.items()]
     items = spec.split(",") if isinstance(spec, str) else [i for s in spec for i in s.split(",")]
     number = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
     levels: dict[str, tuple[str, float]] = {}
@@ -351,17 +400,17 @@ def _read_table(path: str | PathLike, allowed: Sequence[str],
     return columns, units, where
 
 
-def periodic_fit(t: np.ndarray, y: np.ndarray, period: float, instants: np.ndarray,
-                 source: str = "samples") -> np.ndarray:
-    """Least-squares truncated Fourier series of period T [s] through samples, at instants.
+def periodic_smoother(t: np.ndarray, period: float, instants: np.ndarray,
+                      source: str = "samples") -> np.ndarray:
+    """(m, n) matrix S of the least-squares truncated Fourier series of period T [s]:
+    ``S @ y`` are the series' values at the m ``instants`` [s] for samples y at the n
+    increasing times ``t`` [s] from the start of a cycle.
 
-    ``t`` (n,) are increasing times [s] from the start of a cycle, ``y`` (n,)
-    or (n, k) values (every column fitted alike, in any unit), ``instants``
-    (m,) the times [s] to evaluate at; ``source`` names the samples in
-    messages. Returns (m,) or (m, k) values; the harmonics follow the module
-    docstring's rule, and fewer than :data:`MIN_SAMPLES` samples per cycle or
-    a gap of more than T/8 between consecutive phases raise
-    :class:`MeasurementError`.
+    The harmonics follow the module docstring's rule; ``source`` names the
+    samples in messages. Independent sample errors of standard deviation sd
+    give the values the covariance sd^2 S S^T. Fewer than :data:`MIN_SAMPLES`
+    samples per cycle or a gap of more than T/8 between consecutive phases
+    raise :class:`MeasurementError`.
     """
     t = np.asarray(t, dtype=float)
     count = t.size if t.size < MIN_SAMPLES else int(
@@ -382,5 +431,16 @@ def periodic_fit(t: np.ndarray, y: np.ndarray, period: float, instants: np.ndarr
         angles = 2 * np.pi * np.outer(s / period, np.arange(1, harmonics + 1))
         return np.hstack([np.ones((angles.shape[0], 1)), np.cos(angles), np.sin(angles)])
 
-    coefficients = np.linalg.lstsq(basis(t), np.asarray(y, dtype=float), rcond=None)[0]
-    return basis(np.asarray(instants, dtype=float)) @ coefficients
+    return basis(np.asarray(instants, dtype=float)) @ np.linalg.pinv(basis(t))
+
+
+def periodic_fit(t: np.ndarray, y: np.ndarray, period: float, instants: np.ndarray,
+                 source: str = "samples") -> np.ndarray:
+    """Least-squares truncated Fourier series of period T [s] through samples, at instants.
+
+    ``t`` (n,) are increasing times [s] from the start of a cycle, ``y`` (n,)
+    or (n, k) values (every column fitted alike, in any unit), ``instants``
+    (m,) the times [s] to evaluate at. Returns (m,) or (m, k) values
+    (:func:`periodic_smoother` applied to ``y``).
+    """
+    return periodic_smoother(t, period, instants, source) @ np.asarray(y, dtype=float)

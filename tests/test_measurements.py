@@ -279,3 +279,17 @@ def test_periods_must_agree():
     check_period(0.9004, 0.9)
     with pytest.raises(MeasurementError, match="period 0.95 s differs from the inflow's 0.9 s"):
         check_period(0.95, 0.9)
+
+
+def test_samples_of_another_period_than_the_inflows_are_refused(tmp_path):
+    """One beat of 0.95 s sampled 40 times, read with the inflow's 0.9 s: 1.06 periods."""
+    t = np.arange(40) * 0.95 / 40
+    path = write(tmp_path / "m.csv", "t [s], P1 [mmHg]", t, signal(t))
+    with pytest.raises(MeasurementError, match=r"span 0.95 s, 1.06 periods of 0.9 s \(the "
+                                               r"inflow's\).*whole cycles"):
+        read_measurements(path, 0.9)
+    assert read_measurements(path, 0.95).period == 0.95
+
+
+def test_noise_as_a_mapping_is_read_like_its_items():
+    assert parse_noise({"P1": "2mmHg", "Q2": "5%"}) == parse_noise("P1=2mmHg, Q2=5%")

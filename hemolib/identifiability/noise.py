@@ -48,10 +48,16 @@ class MeasurementNoise:
         maximum of |y| over the measured series.
     sd : float or mapping
         One value for every quantity, or {qoi: value}; unused for ``"study"``.
+    shape : numpy.ndarray, optional
+        (T, T) correlation shape C of every series: Cov(series) = variance x C
+        (default the identity: independent instants). Series resampled from
+        other sampling instants have C = S S^T
+        (:attr:`hemolib.measurements.Measurements.noise_shape`).
     """
 
     kind: str = "study"
     sd: float | Mapping[str, float] = 0.0
+    shape: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.kind not in NOISE_KINDS:
@@ -85,10 +91,27 @@ class MeasurementNoise:
             out.append(np.full(block.size, variance))
         return np.concatenate(out)
 
+    def covariance(self, outputs: Sequence[str], blocks: Sequence[np.ndarray]) -> np.ndarray:
+        """(n, n) covariance of the concatenated series ``blocks`` of ``outputs``: each block's
+        variance times :attr:`shape` (block diagonal; diagonal without a shape)."""
+        variances = self.variances(outputs, blocks)
+        if self.shape is None:
+            return np.diag(variances)
+        sizes = {np.asarray(block).size for block in blocks}
+        if sizes != {self.shape.shape[0]}:
+            raise IdentifiabilityError(f"the noise shape is {self.shape.shape[0]} x "
+                                       f"{self.shape.shape[0]}; the series have {sorted(sizes)} "
+                                       "instants")
+        starts = np.cumsum([0] + [np.asarray(b).size for b in blocks])[:-1]
+        return scipy.linalg.block_diag(*(variances[i] * self.shape for i in starts))
+
     def describe(self) -> dict:
         """Plain-data description (for summaries)."""
         sd = dict(self.sd) if isinstance(self.sd, Mapping) else self.sd
-        return {"kind": self.kind, "sd": None if self.kind == "study" else sd}
+        out = {"kind": self.kind, "sd": None if self.kind == "study" else sd}
+        if self.shape is not None:
+            out["shape"] = "resampled series: Cov = variance x S S^T"
+        return out
 
 
 @dataclass(frozen=True)
@@ -265,7 +288,7 @@ class ErrorModel:
 
     def covariance(self, outputs: Sequence[str], blocks: Sequence[np.ndarray]) -> np.ndarray:
         """(n, n) Sigma for the concatenated series ``blocks`` of ``outputs``."""
-        sigma = np.diag(self.measurement.variances(outputs, blocks))
+        sigma = self.measurement.covariance(outputs, blocks)
         emulator = self.emulator_block(outputs)
         return sigma if emulator is None else sigma + emulator
 
