@@ -268,7 +268,7 @@ def _global_part(result, prof):
     return region.weight(np.nan_to_num(prof.theta)) < 1
 
 
-def plot_profiles(results, space, title: str = "", truth=None):
+def plot_profiles(results, space, title: str = "", truth=None, levels=None):
     """Profile likelihoods (-LL minus its minimum) of each free parameter, one colour per design.
 
     Dotted verticals mark each design's MLE, the dashed line the 95 % threshold,
@@ -287,6 +287,9 @@ def plot_profiles(results, space, title: str = "", truth=None):
         Figure title.
     truth : numpy.ndarray, optional
         (P,) true parameters in natural units.
+    levels : mapping, optional
+        {confidence level: threshold above the minimum [-LL units]} of further
+        thresholds, drawn dotted (e.g. {0.999: 5.41}).
     """
     import numpy as np
     from matplotlib.lines import Line2D
@@ -297,7 +300,7 @@ def plot_profiles(results, space, title: str = "", truth=None):
     cols = min(len(indices), 5)
     rows = -(-len(indices) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False)
-    ceiling = 4 * THRESHOLD
+    ceiling = max(4 * THRESHOLD, 1.4 * max((levels or {}).values(), default=0.0))
     for ax, i in zip(axes.flat, indices):
         for r in results:
             if i not in r.profiles:
@@ -316,6 +319,8 @@ def plot_profiles(results, space, title: str = "", truth=None):
         if truth is not None:
             ax.axvline(truth[i], color="0.35", lw=1.2, zorder=0)
         ax.axhline(THRESHOLD, color="k", lw=0.8, ls="--")
+        for delta in (levels or {}).values():
+            ax.axhline(delta, color="0.4", lw=0.8, ls=":")
         ax.set_ylim(-0.2, ceiling)
         format_parameter_axis(ax, space, i)
     for ax in axes.flat[len(indices):]:
@@ -326,6 +331,8 @@ def plot_profiles(results, space, title: str = "", truth=None):
     handles = [Line2D([], [], color=DESIGN_COLOURS.get(d), label=d) for d in designs]
     handles += [Line2D([], [], color="k", ls=":", lw=0.7, label="MLE"),
                 Line2D([], [], color="k", ls="--", lw=0.8, label="95 % threshold")]
+    handles += [Line2D([], [], color="0.4", ls=":", lw=0.8, label=f"{100 * level:g} % threshold")
+                for level in (levels or {})]
     if truth is not None:
         handles.append(Line2D([], [], color="0.35", lw=1.2, label="true value"))
     if any(_global_part(r, p).any() for r in results for p in r.profiles.values()):

@@ -43,8 +43,8 @@ from .noise import (STUDY_ERRORS, EmulatorCovariance, ErrorModel, MeasurementNoi
                     mahalanobis_per_dof, residual_covariance)
 from .optimize import LM_CONVERGED, LM_MAX_ITERATIONS, Fit, fit_mle, jacobian_rank, refine
 from .profiles import (CLASSES, RANGES, THRESHOLD, Interval, ProblemProfiles, Profile,
-                       ProfileOptions, interval_from_path, profile, profile_problem, profile_range,
-                       restrict_profile)
+                       ProfileOptions, interval_at, interval_from_path, profile, profile_problem,
+                       profile_range, restrict_profile)
 from .quality import ProfileCheck, check_profile, find_jumps
 from .refinement import Refinement, refine_studies, region_around
 from .simulated import PDEProfile, SimulatedDesign, pde_profile, pde_profiles
@@ -60,7 +60,7 @@ __all__ = [
     "THRESHOLD", "block_weights", "check_profile", "check_studies", "clopper_pearson",
     "coverage_study", "coverage_summary", "default_datasets",
     "design_errors", "design_outputs", "emulator_residuals", "factor_covariance", "find_jumps",
-    "fit_local", "fit_mle", "generating_noise", "held_out_covariance", "interval_from_path", "jacobian_rank",
+    "fit_local", "fit_mle", "generating_noise", "held_out_covariance", "interval_at", "interval_from_path", "jacobian_rank",
     "keyed", "load_local", "load_studies", "mahalanobis_per_dof", "make_problem", "noisy_data", "pde_profile",
     "pde_profiles", "profile", "profile_datasets", "profile_problem", "profile_range",
     "rank_warning", "read_meta", "refine", "refine_studies", "region_around", "replicate_intervals",

@@ -505,14 +505,8 @@ def restrict_profile(problem: Problem, prof: Profile, lower: float, upper: float
     if not prof.grid[0] <= lower < upper <= prof.grid[-1]:
         raise IdentifiabilityError(f"[{lower:g}, {upper:g}] is not inside the profiled range "
                                    f"[{prof.grid[0]:g}, {prof.grid[-1]:g}]")
-    library = Library(problem)
-    library.add(prof.theta)
-    path = Path(problem, prof.index, options.tol, library)
-    keep = (prof.grid >= lower) & (prof.grid <= upper)
-    for name in ("grid", "theta", "nll", "status", "repaired"):
-        setattr(path, name, getattr(prof, name)[keep].copy())
-    path.fresh, path.touched = np.zeros(path.size, bool), np.zeros(path.size, bool)
-    path.quiet = np.zeros(path.size, np.int64)
+    path = _path_of(problem, prof, (prof.grid >= lower) & (prof.grid <= upper), options.tol)
+    library = path.library
     rng = np.random.default_rng([options.seed, prof.index])
     for end in (lower, upper):
         if end not in path.grid:
@@ -526,6 +520,32 @@ def restrict_profile(problem: Problem, prof: Profile, lower: float, upper: float
     fit = Fit(prof.theta_mle, prof.nll_mle, True, 1, np.empty((0, prof.theta_mle.size + 1)), 0)
     restricted = _finish(path, fit, dataclasses.replace(options, check_every=0))
     return dataclasses.replace(restricted, check=prof.check, mle_replaced=prof.mle_replaced)
+
+
+def _path_of(problem: Problem, prof: Profile, keep: np.ndarray, tol: float) -> Path:
+    """A path holding the points ``keep`` (boolean mask) of a finished profile, its library
+    seeded with all of them."""
+    library = Library(problem)
+    library.add(prof.theta)
+    path = Path(problem, prof.index, tol, library)
+    for name in ("grid", "theta", "nll", "status", "repaired"):
+        setattr(path, name, getattr(prof, name)[keep].copy())
+    path.fresh, path.touched = np.zeros(path.size, bool), np.zeros(path.size, bool)
+    path.quiet = np.zeros(path.size, np.int64)
+    return path
+
+
+def interval_at(problem: Problem, prof: Profile, delta: float,
+                options: ProfileOptions = ProfileOptions()) -> Interval:
+    """The interval of a finished profile at another level, its minimum + ``delta``.
+
+    E.g. the 99.9 % interval (delta = chi2_1(0.999)/2 = 5.41) beside the
+    95 % one: the ends are solved by root-finding on fresh fits between the
+    profile's points, as :func:`profile_problem` solves its own (``prof`` is
+    not changed; ``options`` gives ``tol`` and ``n_screen``).
+    """
+    path = _path_of(problem, prof, np.ones(prof.grid.size, bool), options.tol)
+    return _interval(path, delta, options.n_screen)
 
 
 def interval_on_points(grid: np.ndarray, nll: np.ndarray, delta: float, solve) -> Interval:
