@@ -5,7 +5,8 @@ Windkessel or structured-tree outlets (:func:`simulate`), run ensembles
 (:func:`run_ensemble`, :func:`load_dataset`, :func:`cached_ensembles`), build PCA-PCE emulators
 (:func:`fit_emulators`), compute Sobol' indices (:func:`sobol_indices`,
 :func:`pointwise_sobol`) and profile likelihoods
-(:mod:`hemolib.identifiability`).
+(:mod:`hemolib.identifiability`), and analyse a researcher's own measurements
+(:func:`identify`).
 
 The ensemble, data-set, emulator and sensitivity names are imported on first
 use, so that ``import hemolib`` loads neither scikit-learn nor the emulators.
@@ -23,7 +24,7 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "Dataset": "datasets", "load_dataset": "datasets", "run_ensemble": "ensemble",
-    "cached_ensembles": "ensemble_cache",
+    "cached_ensembles": "ensemble_cache", "identify": "identification",
     "PCAPCE": "emulator", "fit_emulators": "emulator",
     "pointwise_sobol": "sensitivity", "sobol_indices": "sensitivity",
 }

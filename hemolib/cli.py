@@ -11,6 +11,9 @@ run
     Execute the analysis notebooks headlessly (papermill) into results/.
 check-profiles
     Check saved profile likelihoods with independent re-fits.
+identify
+    Which parameters a patient's measurements identify, their calibrated
+    values, and a report (summary.json, tables, figures, report.md).
 demo
     Simulate both models at a typical parameter set, print a summary and
     write a figure.
@@ -47,8 +50,8 @@ def _parameter_help() -> str:
     return "; ".join(lines)
 
 
-def _parse_params(items: list[str]) -> dict[str, float]:
-    """``["k1=1e7", ...]`` -> {"k1": 1e7, ...}.
+def _parse_params(items: list[str], option: str = "--param") -> dict[str, float]:
+    """``["k1=1e7", ...]`` -> {"k1": 1e7, ...} (``option`` names the option in messages).
 
     Raises
     ------
@@ -60,13 +63,13 @@ def _parse_params(items: list[str]) -> dict[str, float]:
         name, sep, value = item.partition("=")
         name = name.strip()
         if not sep:
-            raise ParameterError(f"--param expects NAME=VALUE, got {item!r}")
+            raise ParameterError(f"{option} expects NAME=VALUE, got {item!r}")
         if name in params:
-            raise ParameterError(f"--param {name} is given twice; give each parameter once")
+            raise ParameterError(f"{option} {name} is given twice; give each parameter once")
         try:
             params[name] = float(value)
         except ValueError:
-            raise ParameterError(f"--param {name}: {value!r} is not a number") from None
+            raise ParameterError(f"{option} {name}: {value!r} is not a number") from None
     return params
 
 
@@ -186,6 +189,44 @@ def cmd_check_profiles(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _parse_fixed(items: list[str]):
+    """``["full-fit"]`` -> "full-fit"; ``["k1=1e7", ...]`` -> {"k1": 1e7, ...}."""
+    from .identification import FULL_FIT
+
+    if items == [FULL_FIT]:
+        return FULL_FIT
+    if FULL_FIT in items:
+        raise ParameterError(f"--fix {FULL_FIT} holds every non-identifiable parameter at the "
+                             "full fit; give it alone, or NAME=VALUE items")
+    return _parse_params(items, "--fix") if items else None
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from .identification import identify
+    from .identification_report import write_report
+
+    result = identify(args.model, args.data, inflow=args.inflow, network=args.network,
+                      bounds=args.bounds, noise=args.noise or None,
+                      fixed=_parse_fixed(args.fix), ensembles=args.ensembles, cache=args.cache,
+                      n_points=args.points, n_starts=args.starts, max_rounds=args.rounds,
+                      workers=args.workers, progress=not args.quiet)
+    page = write_report(result, args.out)
+    print(f"identifiable from {result.design} (every parameter free): "
+          f"{', '.join(result.identifiable) or 'none'}")
+    if result.reduced is not None:
+        held = ", ".join(f"{k} = {v:.4g}" for k, v in result.held.items())
+        print(f"calibrated with {held} held ({result.held_source}):")
+        for name, ends in result.intervals["reduced"].items():
+            low, high = ends[result.levels[0]]
+            print(f"  {name} = {result.estimate[name]:.4g}  {100 * result.levels[0]:g} % interval "
+                  f"[{'open' if low is None else f'{low:.4g}'}, "
+                  f"{'open' if high is None else f'{high:.4g}'}]")
+    elif result.needs_values:
+        print(f"not calibrated: give --fix values for {', '.join(result.needs_values)}")
+    print(f"report: {page}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .plotting import plot_waveforms
 
@@ -282,6 +323,46 @@ def build_parser() -> argparse.ArgumentParser:
                        help="training set of the emulators, if it moved since the profiles were saved")
     check.add_argument("--quiet", action="store_true", help="no progress bar")
     check.set_defaults(func=cmd_check_profiles)
+
+    ident = sub.add_parser(
+        "identify", help="which parameters your measurements identify, and their values",
+        description="Profile every parameter over its bounds with the error-aware likelihood "
+                    "(measurement noise plus the emulators' error) for the quantities measured "
+                    "in DATA, hold the non-identifiable ones at the --fix values, calibrate the "
+                    "others (MLE and profile intervals, conditional on the held values), "
+                    "simulate the PDE at the estimate and write a report to OUT. Ensembles of a "
+                    "new inflow, network or bounds are simulated once and cached.")
+    ident.add_argument("--model", choices=MODELS, required=True, help="outflow boundary condition")
+    ident.add_argument("--data", required=True, metavar="FILE.csv",
+                       help="measurements: 't [s]' and any of P1, A1, P2, Q2, A2, P3, Q3, A3 with "
+                            "units, e.g. 't [s], P1 [mmHg], Q2 [mL/s]'")
+    ident.add_argument("--inflow", metavar="FILE.csv",
+                       help="MPA inflow 't [s], Q1 [mL/s]' over one beat (its period is the "
+                            "measurements'); default the built-in 0.9 s pulse")
+    ident.add_argument("--network", metavar="FILE.json", help="vessel lengths and radii [cm]")
+    ident.add_argument("--bounds", metavar="FILE.json",
+                       help="{name: [lower, upper]} in natural units replacing the study's bounds")
+    ident.add_argument("--noise", action="append", default=[], metavar="QOI=SD",
+                       help="noise sd of a measured column, e.g. P1=2mmHg or Q2=5%% (of the "
+                            "column's maximum), repeated for every column; none: the study's "
+                            "weights (units-dependent)")
+    ident.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
+                       help="value [natural units] to hold a parameter at if it is not "
+                            "identifiable, repeated; or 'full-fit' (the study's choice)")
+    ident.add_argument("--ensembles", metavar="DIR",
+                       help="folder with train.npz and validation.npz of this setup")
+    ident.add_argument("--cache", default="results/ensembles", metavar="DIR",
+                       help="folder of ensembles simulated on demand (default results/ensembles)")
+    ident.add_argument("--workers", type=int, help="processes for new ensembles (default all cores)")
+    ident.add_argument("--points", type=int, default=31,
+                       help="profile grid points per parameter (default 31)")
+    ident.add_argument("--starts", type=int, default=10,
+                       help="multistart fits of each MLE (default 10)")
+    ident.add_argument("--rounds", type=int, default=6,
+                       help="at most this many profile repair rounds (default 6)")
+    ident.add_argument("--out", required=True, metavar="DIR", help="report folder")
+    ident.add_argument("--quiet", action="store_true", help="no progress bars")
+    ident.set_defaults(func=cmd_identify)
 
     demo = sub.add_parser("demo", help="simulate both models once, print a summary, write a figure")
     demo.add_argument("--out", default="results/demo", metavar="DIR",

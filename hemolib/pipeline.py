@@ -32,6 +32,7 @@ QUICK: dict[str, dict] = {
                            "n_starts": 2},
     "06_coverage": {"n_train": 600, "degree": 3, "n_truths": 1, "replicates": 4, "n_points": 9,
                     "max_rounds": 1, "n_starts": 2, "chunk": 2},
+    "07_your_data": {"n_points": 9, "n_starts": 2, "max_rounds": 1},
 }
 """Parameter overrides of quick mode, per notebook."""
 

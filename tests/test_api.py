@@ -15,7 +15,8 @@ import hemolib
 
 LAZY = {"run_ensemble": "ensemble", "load_dataset": "datasets", "Dataset": "datasets",
         "PCAPCE": "emulator", "fit_emulators": "emulator", "sobol_indices": "sensitivity",
-        "pointwise_sobol": "sensitivity", "cached_ensembles": "ensemble_cache"}
+        "pointwise_sobol": "sensitivity", "cached_ensembles": "ensemble_cache",
+        "identify": "identification"}
 HEAVY = ("hemolib.emulator", "hemolib.sensitivity", "hemolib.ensemble", "chaospy", "sklearn")
 
 

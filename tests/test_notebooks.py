@@ -15,7 +15,7 @@ from hemolib.pipeline import (DATA, NOTEBOOKS, QUICK, READS, notebook_parameters
                               run_pipeline, select)
 
 EXPECTED = ["01_emulator_accuracy", "02_sensitivity", "03_windkessel_profiles",
-            "04_structured_tree_profiles", "05_simulator_check", "06_coverage"]
+            "04_structured_tree_profiles", "05_simulator_check", "06_coverage", "07_your_data"]
 
 
 def test_notebooks_are_numbered_in_order():
@@ -88,7 +88,7 @@ def test_run_pipeline_passes_the_parameters_to_papermill(tmp_path, monkeypatch):
 def test_select_by_number_and_name():
     assert [p.stem for p in select(["02", "05_simulator_check"])] == [EXPECTED[1], EXPECTED[4]]
     with pytest.raises(SystemExit, match="unknown notebook"):
-        select(["07"])
+        select(["08"])
 
 
 @pytest.mark.parametrize("name", EXPECTED)

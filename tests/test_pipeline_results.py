@@ -255,3 +255,34 @@ def test_coverage_study(results_dir):
                                 assert finite(s["bias"]), where
                                 m += weighting == "error-aware" and s["identifiable_fraction"] >= 0.5
     assert found["m"] == m
+
+
+def test_your_data(results_dir):
+    """Notebook 07 on the shipped synthetic patient: classes match closed ends, the MLE lies in
+    its intervals, only non-identifiable parameters are held, every parameter reported
+    identifiable has its true value inside its 99.9 % interval, and the PDE at the estimate
+    leaves residuals of the generating noise's size (RMS / sd in [0.8, 1.25])."""
+    found = summary(results_dir, "07_your_data")
+    names = list(parameter_space(found["model"], found["setup"]["bounds"]).names)
+    assert [row["name"] for row in found["parameters"]] == names
+    for row in found["parameters"]:
+        steps = [("full", row)] + ([("calibrated", row["calibrated"])] if "calibrated" in row
+                                   else [])
+        for step, entry in steps:
+            where = f"07 {step} {row['name']}"
+            main, wide = entry["ci"][str(found["class_level"])], entry["ci"]["0.999"]
+            assert_class_matches_ends(main, entry["class"], where)
+            for low, high in (main, wide):
+                assert (low is None or low <= entry["mle"]) and (
+                    high is None or entry["mle"] <= high), where
+            assert (wide[0] is None or main[0] is not None and wide[0] <= main[0]) and (
+                wide[1] is None or main[1] is not None and main[1] <= wide[1]), where
+        if row["held_at"] is not None:
+            assert row["class"] != "identifiable" and "calibrated" not in row, row["name"]
+    assert found["conditional"] == bool(found["held"])
+    check = found["truth_check"]
+    assert check is not None and check["contains_truth"], "no truth check on the example"
+    missed = [key for key, inside in check["contains_truth"].items() if not inside]
+    assert not missed, f"true values outside their 99.9 % intervals: {missed}"
+    for qoi, ratio in check["rms_over_generating_sd"].items():
+        assert 0.8 <= ratio <= 1.25, f"{qoi}: RMS / generating sd = {ratio:.3f}"

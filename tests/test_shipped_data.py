@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,30 +10,54 @@ import pytest
 
 from helpers import relative_error
 from hemolib import parameter_space, simulate
-from hemolib.datasets import load_dataset
+from hemolib.datasets import array_sha256, load_dataset
+from hemolib.example import TRUTH, write_inflow, write_measurements
+from hemolib.simulator.inflow import resolve_inflow
 from hemolib.simulator.settings import SolverSettings
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-SHIPPED = {("windkessel", "train"): (2500, 1), ("windkessel", "test"): (100, 2),
-           ("structured-tree", "train"): (3000, 3), ("structured-tree", "test"): (100, 4),
-           ("windkessel", "validation"): (600, 5), ("structured-tree", "validation"): (600, 6)}
+SHIPPED = {("windkessel", "train"): ("windkessel", 2500, 1),
+           ("windkessel", "test"): ("windkessel", 100, 2),
+           ("structured-tree", "train"): ("structured-tree", 3000, 3),
+           ("structured-tree", "test"): ("structured-tree", 100, 4),
+           ("windkessel", "validation"): ("windkessel", 600, 5),
+           ("structured-tree", "validation"): ("structured-tree", 600, 6),
+           ("example", "train"): ("windkessel", 2500, 11),
+           ("example", "validation"): ("windkessel", 600, 12)}
+"""{(folder, split): (model, samples, seed)}; the example's inflow is its ``inflow.csv``."""
 
 
-@pytest.mark.parametrize("model, split", list(SHIPPED))
-def test_shipped_dataset(model, split):
-    size, seed = SHIPPED[model, split]
-    ds = load_dataset(DATA / model / f"{split}.npz")  # verifies the sha256
+@pytest.mark.parametrize("folder, split", list(SHIPPED))
+def test_shipped_dataset(folder, split):
+    model, size, seed = SHIPPED[folder, split]
+    ds = load_dataset(DATA / folder / f"{split}.npz")  # verifies the sha256
     assert ds.model == model and len(ds) == size and ds.manifest["seed"] == seed
     for key in ("settings", "settings_preset", "hemolib_version", "git_commit", "wall_time_s",
-                "n_samples", "sha256"):
+                "n_samples", "sha256", "period", "inflow_sha256", "network", "bounds"):
         assert key in ds.manifest
     np.testing.assert_array_equal(ds.params, parameter_space(model).sample(size, seed=seed))
     assert ds.ok.mean() > 0.99 and np.all(ds.error[ds.ok] == "") and np.all(ds.error[~ds.ok] != "")
+    # the recorded setup is that of the inflow the folder names (the built-in pulse, or the
+    # example's inflow.csv)
+    inflow = DATA / folder / "inflow.csv" if folder == "example" else None
+    settings, samples = resolve_inflow(inflow, SolverSettings.from_dict(ds.manifest["settings"]))
+    assert ds.manifest["inflow_sha256"] == array_sha256(samples)
+    assert ds.manifest["period"] == settings.period
     # spot check: three rows chosen by a seeded draw, re-simulated with the recorded settings
-    settings = SolverSettings.from_dict(ds.manifest["settings"])
     rows = np.random.default_rng(0).choice(np.flatnonzero(ds.ok), 3, replace=False)
     for row in rows:
-        result = simulate(model, ds.space.as_dict(ds.params[row]), settings=settings).condensed()
+        result = simulate(model, ds.space.as_dict(ds.params[row]), settings=settings,
+                          inflow=samples).condensed()
         np.testing.assert_allclose(result.t, ds.t, rtol=1e-12)
         for q in ("pressure", "flow", "area"):
             assert relative_error(getattr(result, q), getattr(ds, q)[row]) <= 1e-10, (row, q)
+
+
+def test_the_example_patient_is_reproduced_by_its_generator(tmp_path):
+    """inflow.csv and patient.csv are exactly what :mod:`hemolib.example` writes (seeded)."""
+    inflow = write_inflow(tmp_path / "inflow.csv")
+    assert inflow.read_text() == (DATA / "example" / "inflow.csv").read_text()
+    patient = write_measurements(tmp_path / "patient.csv", DATA / "example" / "inflow.csv")
+    assert patient.read_text() == (DATA / "example" / "patient.csv").read_text()
+    truth = json.loads((DATA / "example" / "truth.json").read_text())
+    assert truth["synthetic"] and truth["truth"] == TRUTH and truth["noise"]["seed"] == 0

@@ -1,0 +1,425 @@
+"""Identifiability and calibration from a researcher's own measurements.
+
+:func:`identify` takes a measurements file (:mod:`hemolib.measurements`),
+optionally an inflow file, a network file and custom bounds, and answers in
+one call:
+
+1. **Which parameters can these measurements identify?** Emulators of the
+   measured quantities are fitted to a training ensemble of the same inflow,
+   period, network and bounds (the study's shipped ensembles, ones the caller
+   names, or ensembles simulated on demand and cached,
+   :func:`hemolib.ensemble_cache.cached_ensembles`); every parameter is
+   profiled over its whole bounds with the error-aware likelihood: the
+   measurement noise (resampled to the analysis instants, so with its
+   correlation) plus the emulators' own error covariance estimated on held-out
+   simulations (:mod:`hemolib.identifiability.noise`).
+2. **What are the identifiable ones?** The non-identifiable parameters are
+   held at values the caller gives (``fixed``; or ``"full-fit"``, the study's
+   choice of the full fit's values), and the others are profiled again: their
+   MLE and intervals are conditional on those values. Without values for every
+   non-identifiable parameter this step is skipped and the result says which
+   values are needed.
+3. **Does the estimate reproduce the data?** The PDE is simulated at the
+   estimate and compared with the measured samples at their own instants.
+
+:func:`hemolib.identification_report.write_report` writes the result as files a
+person opens (``summary.json``, a parameter table, figures, ``report.md``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy.stats import chi2
+
+from .datasets import load_dataset, parse_qoi
+from .errors import IdentifiabilityError, MeasurementError, ParameterError
+from .measurements import Measurements, analysis_instants, check_period, read_measurements
+from .network import Network
+from .parameters import ParameterSpace, check_model, parameter_space
+from .simulator import SimulationResult, preset, simulate
+from .simulator.inflow import resolve_inflow
+
+STUDY_LEVELS = (0.95, 0.999)
+"""Confidence levels of every reported interval: the class is decided at the first."""
+
+FULL_FIT = "full-fit"
+"""``fixed=FULL_FIT`` holds the non-identifiable parameters at the full fit's values (the study)."""
+
+
+def level_delta(level: float) -> float:
+    """The profile threshold above its minimum [-LL units] of a confidence level:
+    chi2_1^-1(level)/2 (1.92 for 0.95, 5.41 for 0.999)."""
+    if not 0 < level < 1:
+        raise IdentifiabilityError(f"a confidence level must lie in (0, 1), got {level!r}")
+    return float(chi2.ppf(level, 1) / 2)
+
+
+@dataclass
+class Identification:
+    """What :func:`identify` found.
+
+    Attributes
+    ----------
+    model : str
+        The outflow model.
+    measurements : Measurements
+        The data, resampled to the analysis instants.
+    design : str
+        The measured quantities joined by ``+`` (e.g. ``"P1+Q2+Q3"``).
+    space : ParameterSpace
+        Names, units and the bounds profiled over.
+    levels : tuple of float
+        Confidence levels of the intervals; the class is decided at the first.
+    full : StudyResult
+        Every parameter free: MLE, profiles, intervals at ``levels[0]``.
+    reduced : StudyResult or None
+        The identifiable parameters profiled again with the others held, or
+        None (nothing to hold, or values missing).
+    held : dict
+        {name: natural value} of the held parameters (empty without reduced step).
+    held_source : str or None
+        ``"given"`` (the caller's values), ``"full fit"`` or None.
+    needs_values : tuple of str
+        Non-identifiable parameters without a value: give them to calibrate the rest.
+    intervals : dict
+        {"full" | "reduced": {name: {level: (lower, upper) natural units, None where open}}}.
+    estimate : dict
+        {name: natural value}: the reduced fit (held values included), else the full fit.
+    simulation : SimulationResult
+        The PDE at the estimate.
+    fit_quality : dict
+        {qoi: {"rms", "sd", "ratio"}}: RMS of measured minus simulated samples at
+        the measurement instants [hemolib units], the noise sd (None for the
+        study's weights) and their ratio (about 1 when the fit explains the data).
+    errors : dict
+        The error model (:meth:`~hemolib.identifiability.ErrorModel.describe`).
+    setup : dict
+        Inflow, period, network, bounds and the ensembles used (paths, sha256).
+    """
+
+    model: str
+    measurements: Measurements
+    design: str
+    space: ParameterSpace
+    levels: tuple[float, ...]
+    full: object
+    reduced: object | None
+    held: dict[str, float]
+    held_source: str | None
+    needs_values: tuple[str, ...]
+    intervals: dict
+    estimate: dict[str, float]
+    simulation: SimulationResult
+    fit_quality: dict
+    errors: dict
+    setup: dict = field(default_factory=dict)
+
+    def classes(self, step: str = "full") -> dict[str, str]:
+        """{parameter: identifiability class} of the ``"full"`` or ``"reduced"`` step."""
+        result = self.full if step == "full" else self.reduced
+        if result is None:
+            return {}
+        return {self.space.names[i]: p.interval.classification for i, p in result.profiles.items()}
+
+    @property
+    def identifiable(self) -> tuple[str, ...]:
+        """Parameters identifiable with every parameter free."""
+        return tuple(n for n, c in self.classes().items() if c == "identifiable")
+
+
+def _thread_limited(function, *args, **kwargs):
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1, "blas"):
+        return function(*args, **kwargs)
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What the simulations of an analysis share: model, solver settings (with the period),
+    inflow samples [mL/s], network and parameter space (bounds)."""
+
+    model: str
+    settings: object
+    samples: np.ndarray
+    network: Network
+    space: ParameterSpace
+
+    def record(self) -> dict:
+        """The setup as manifests record it (:func:`hemolib.datasets.setup_record`)."""
+        from .datasets import setup_record
+
+        return setup_record(self.model, self.settings, self.samples, self.network, self.space)
+
+    def ensembles(self, folder: str | os.PathLike | None, cache: str | os.PathLike,
+                  workers: int | None = None, progress: bool = True) -> tuple:
+        """(train, validation) data sets of this setup.
+
+        From ``folder`` (``train.npz`` and ``validation.npz``) when given;
+        else the study's shipped ensembles of the model when they are of this
+        setup; else simulated once and cached under ``cache``
+        (:func:`hemolib.ensemble_cache.cached_ensembles`).
+
+        Raises
+        ------
+        DatasetError
+            If the data sets are of another setup (naming what differs).
+        """
+        from .datasets import check_same_setup
+        from .ensemble_cache import cached_ensembles
+        from .pipeline import DATA
+
+        wanted = self.record()
+        if folder is None:
+            shipped = DATA / self.model
+            manifest = shipped / "train.json"
+            if manifest.is_file() and _same_setup(json.loads(manifest.read_text()), wanted):
+                folder = shipped
+        if folder is None:
+            return cached_ensembles(self.model, cache, inflow=self.samples, network=self.network,
+                                    bounds=self.space, settings=self.settings, workers=workers,
+                                    progress=progress)
+        datasets = tuple(load_dataset(Path(folder) / f"{split}.npz")
+                         for split in ("train", "validation"))
+        for split, dataset in zip(("train", "validation"), datasets):
+            check_same_setup(wanted, dataset.manifest | {"model": dataset.model},
+                             ("the measurements' setup", f"{Path(folder) / split}.npz"))
+        return datasets
+
+    def describe(self) -> dict:
+        """Plain data: period [s], inflow sha256, network and bounds."""
+        record = self.record()
+        return {key: record[key] for key in ("period", "inflow_sha256", "network", "bounds")}
+
+
+def _same_setup(manifest: dict, wanted: dict) -> bool:
+    """Whether a manifest records every part of the setup ``wanted`` and all agree."""
+    from .datasets import SETUP_KEYS, setup_of
+
+    return all(setup_of(manifest).get(key) == wanted[key] for key in SETUP_KEYS)
+
+
+def resolve_setup(model: str, inflow=None, network=None, bounds=None) -> Setup:
+    """The :class:`Setup` of an analysis from its inputs (files read and checked here)."""
+    from .network import study_network
+    from .parameters import read_bounds
+
+    settings, samples = resolve_inflow(inflow, preset(model))
+    if isinstance(bounds, (str, os.PathLike)):
+        bounds = read_bounds(bounds)
+    return Setup(model, settings, samples, study_network(network),
+                 parameter_space(model, bounds))
+
+
+def measurement_noise(data: Measurements):
+    """The measurement part of the likelihood of ``data``.
+
+    With a noise level for every measured column: absolute standard
+    deviations (a relative level times the column's largest |sample|) and the
+    correlation the resampling gives (:attr:`Measurements.noise_shape`).
+    Without any: the study's weights (sigma^2 = each series' mean), whose
+    intervals depend on the units and are not calibrated.
+
+    Raises
+    ------
+    MeasurementError
+        If some measured columns have a noise level and others not.
+    """
+    from .identifiability import MeasurementNoise
+
+    if not data.noise:
+        return MeasurementNoise("study")
+    missing = [q for q in data.series if q not in data.noise]
+    if missing:
+        raise MeasurementError(f"{data.source}: noise is given for {', '.join(data.noise)} but not "
+                               f"for {', '.join(missing)}; give a standard deviation for every "
+                               "measured column (e.g. --noise Q2=5%), or none for the study's "
+                               "weights")
+    return MeasurementNoise("absolute", {q: data.sd(q) for q in data.series},
+                            shape=data.noise_shape)
+
+
+def held_values(fixed, non_identifiable: Sequence[str], full_theta: np.ndarray,
+                space: ParameterSpace) -> tuple[dict[str, float], str | None, tuple[str, ...]]:
+    """What the reduced step holds: ({name: natural value}, source, names still needing a value).
+
+    ``fixed`` is None (nothing held: every non-identifiable parameter needs a
+    value), :data:`FULL_FIT` (the full fit's values) or {name: natural value}
+    of which the non-identifiable parameters are held (values for identifiable
+    ones are not used).
+
+    Raises
+    ------
+    ParameterError
+        For unknown names or values that are not numbers; a BoundsError for
+        values outside the bounds (the emulators hold only inside).
+    """
+    if isinstance(fixed, str) and fixed != FULL_FIT or not (
+            fixed is None or isinstance(fixed, (str, Mapping))):
+        raise ParameterError(f"fixed must be None, {FULL_FIT!r} or {{parameter: value}}, got "
+                             f"{fixed!r}")
+    if isinstance(fixed, Mapping):
+        values = space.validate({**space.as_dict(space.from_theta(full_theta)), **fixed})
+        given = {name: float(values[space.index(name)]) for name in fixed}
+    if not non_identifiable:
+        return {}, None, ()
+    if fixed is None:
+        return {}, None, tuple(non_identifiable)
+    if fixed == FULL_FIT:
+        natural = space.from_theta(full_theta)
+        return {n: float(natural[space.index(n)]) for n in non_identifiable}, "full fit", ()
+    missing = tuple(n for n in non_identifiable if n not in given)
+    if missing:
+        return {}, None, missing
+    return {n: given[n] for n in non_identifiable}, "given", ()
+
+
+def fit_quality(data: Measurements, simulation: SimulationResult) -> dict:
+    """{qoi: {"rms", "sd", "ratio"}}: RMS of the measured samples minus the simulated
+    midpoint series interpolated (periodically, linearly) to the samples' instants, in
+    hemolib's units; the noise sd (None without a noise level) and rms / sd."""
+    period = simulation.settings.period
+    out = {}
+    for qoi, measured in data.samples.items():
+        quantity, vessel = parse_qoi(qoi)
+        series = getattr(simulation, quantity)[vessel, 1]
+        simulated = np.interp(np.mod(data.times, period), simulation.t, series, period=period)
+        rms = float(np.sqrt(np.mean((measured - simulated) ** 2)))
+        sd = data.sd(qoi)
+        out[qoi] = {"rms": rms, "sd": sd, "ratio": None if sd is None else rms / sd}
+    return out
+
+
+def _intervals(result, space: ParameterSpace, levels: Sequence[float], options) -> dict:
+    """{name: {level: [lower, upper]}} in natural units (None where open)."""
+    from .identifiability import interval_at
+    from .identifiability.study import _natural
+
+    out = {}
+    for index, prof in result.profiles.items():
+        per_level = {}
+        for level in levels:
+            interval = (prof.interval if level == levels[0] else
+                        _thread_limited(interval_at, result.problem, prof, level_delta(level),
+                                        options))
+            per_level[level] = [_natural(space, index, end)
+                                for end in (interval.lower, interval.upper)]
+        out[space.names[index]] = per_level
+    return out
+
+
+def identify(model: str, measurements: str | os.PathLike | Measurements, *,
+             inflow: None | str | os.PathLike | np.ndarray = None,
+             network: None | str | os.PathLike | Network = None,
+             bounds: None | str | os.PathLike | Mapping = None,
+             noise: str | Sequence[str] | Mapping[str, str] | None = None, fixed=None,
+             levels: Sequence[float] = STUDY_LEVELS, ensembles: str | os.PathLike | None = None,
+             cache: str | os.PathLike = "results/ensembles", n_points: int = 31,
+             n_starts: int = 10, max_rounds: int = 6, workers: int | None = None,
+             executor=None, progress: bool = True, seed: int = 0) -> Identification:
+    """Which parameters a patient's measurements identify, and their calibrated values.
+
+    Parameters
+    ----------
+    model : {"windkessel", "structured-tree"}
+        Outflow boundary condition.
+    measurements : path or Measurements
+        A measurements CSV (:func:`hemolib.measurements.read_measurements`;
+        its period is the inflow's) or data already read.
+    inflow : None, path or array, optional
+        MPA inflow as for :func:`hemolib.simulate`; a CSV ``t [s], Q1 [mL/s]``
+        sets the period. Default the built-in pulse (period 0.9 s).
+    network : None, path or Network, optional
+        Vessel lengths and radii (JSON, :meth:`hemolib.network.Network.from_json`);
+        default the study's.
+    bounds : None, path or mapping, optional
+        {name: (lower, upper)} in natural units replacing the study's bounds
+        (a JSON file of that mapping); the prior range profiled over.
+    noise : str, sequence of str or mapping, optional
+        Noise of the measured columns, e.g. ``["P1=0.4kPa", "Q2=3%"]`` or
+        ``{"P1": "0.4kPa", "Q2": "3%"}``
+        (:func:`hemolib.measurements.parse_noise`; a percentage is relative to
+        the column's largest |sample|); every column or none (none: the
+        study's weights, sigma^2 = each series' mean, units-dependent).
+    fixed : None, "full-fit" or mapping, optional
+        Values [natural units] to hold the non-identifiable parameters at
+        before calibrating the others (see :func:`held_values`).
+    levels : sequence of float
+        Confidence levels of the intervals; the class is decided at the first.
+    ensembles : path, optional
+        A folder holding ``train.npz`` and ``validation.npz`` of this setup
+        (checked). Default: the study's shipped ensembles when the setup is the
+        study's, else ensembles simulated on demand and cached under ``cache``.
+    cache : path
+        Folder of the on-demand ensembles (by checksum of the setup).
+    n_points, n_starts, max_rounds : int
+        Profile grid points, multistart fits, repair rounds
+        (:class:`~hemolib.identifiability.ProfileOptions`).
+    workers : int, optional
+        Processes for on-demand ensembles (default all cores).
+    executor : concurrent.futures.Executor, optional
+        Runs the profiles in parallel (default in this process).
+    progress : bool
+        Show progress bars.
+    seed : int
+        Seed of the fits' random starts.
+
+    Returns
+    -------
+    Identification
+
+    Raises
+    ------
+    MeasurementError, InflowError, ParameterError, DatasetError
+        For bad files, a period that disagrees with the inflow's, unknown
+        parameters, or ensembles of another setup.
+    """
+    from .emulator import fit_emulators
+    from .identifiability import ErrorModel, ProfileOptions, held_out_covariance, run_study
+    model = check_model(model)
+    levels = tuple(float(level) for level in levels)
+    options = ProfileOptions(n_points=n_points, delta=level_delta(levels[0]),
+                             max_rounds=max_rounds, seed=seed)
+    setup = resolve_setup(model, inflow=inflow, network=network, bounds=bounds)
+    if isinstance(measurements, Measurements):
+        check_period(measurements.period, setup.settings.period)
+        data = measurements
+    else:
+        data = read_measurements(measurements, setup.settings.period,
+                                 analysis_instants(setup.settings.period,
+                                                   setup.settings.outputs_per_period), noise)
+    outputs = tuple(data.series)
+    train, validation = setup.ensembles(ensembles, cache, workers=workers, progress=progress)
+    emulators = fit_emulators(train, outputs)
+    errors = ErrorModel(measurement_noise(data),
+                        (held_out_covariance(emulators, validation, outputs),))
+    design = "+".join(outputs)
+    common = dict(designs=(design,), errors=errors, options=options, n_starts=n_starts, seed=seed,
+                  executor=executor, progress=progress)
+    (full,) = run_study(emulators, data.series, subsets={"all free": ()}, **common)
+    space = emulators.space
+    non_identifiable = [space.names[i] for i, p in full.profiles.items()
+                        if p.interval.classification != "identifiable"]
+    held, source, needs = held_values(fixed, non_identifiable, full.fit.theta, space)
+    reduced = None
+    if held:
+        (reduced,) = run_study(emulators, data.series, subsets={"reduced": tuple(held)},
+                               fixed_at=held if source == "given" else "full fit", **common)
+    theta = (reduced or full).fit.theta
+    estimate = space.as_dict(space.from_theta(theta))
+    simulation = simulate(model, estimate, inflow=setup.samples, settings=setup.settings,
+                          network=setup.network, bounds=space)
+    intervals = {"full": _intervals(full, space, levels, options)}
+    if reduced is not None:
+        intervals["reduced"] = _intervals(reduced, space, levels, options)
+    return Identification(model, data, design, space, levels, full, reduced, held, source, needs,
+                          intervals, estimate, simulation, fit_quality(data, simulation),
+                          errors.describe(), setup.describe() | {
+                              "train_sha256": train.manifest.get("sha256"),
+                              "validation_sha256": validation.manifest.get("sha256")})
