@@ -37,6 +37,7 @@ benchmark: $(STAMP)
 	$(PY) benchmarks/emulator_speed.py
 	$(PY) benchmarks/profile_speed.py
 	$(PY) benchmarks/coverage_speed.py
+	$(PY) benchmarks/identify_speed.py
 
 # the shipped data sets (resumable: rerun after an interruption)
 data: $(STAMP)
