@@ -172,3 +172,20 @@ def test_identify_on_the_example_from_the_command_line(tmp_path, capsys):
         rows = list(csv.DictReader(handle))
     assert [r["parameter"] for r in rows] == list(truth)
     assert rows[0]["95 % lower (all free)"] == "open" and rows[0]["held at"] == "20000000.0"
+
+
+def test_the_report_asks_for_values_and_names_the_study_weights():
+    from hemolib.identification_report import report_markdown
+
+    row = {"name": "k1", "unit": "g cm^-1 s^-2", "bounds": [1e6, 1e8], "class": "non-identifiable",
+           "mle": 5e6, "ci": {"0.95": [None, None], "0.999": [None, None]}, "held_at": None}
+    record = {"model": "windkessel", "design": "P1", "levels": [0.95, 0.999], "class_level": 0.95,
+              "parameters": [row], "identifiable": [], "held": {}, "held_source": None,
+              "needs_values": ["k1"], "fit_quality": {"P1": {"rms": 1.0, "sd": None, "ratio": None}},
+              "errors": {"measurement": {"kind": "study", "sd": None}}}
+    page = report_markdown(record, ["fit.png"], ["SYNTHETIC"])
+    assert "> SYNTHETIC" in page and "from P1" in page
+    assert "every parameter free** (95 % profile-likelihood intervals over the whole bounds): none" in page
+    assert "**Not calibrated**: give values for k1" in page
+    assert "| k1 | g cm^-1 s^-2 | [1e+06, 1e+08] | non-identifiable | 5e+06 | [open, open] |" in page
+    assert "the study's (sigma^2 = each series' mean)" in page and "![fit](fit.png)" in page
