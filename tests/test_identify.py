@@ -189,3 +189,21 @@ def test_the_report_asks_for_values_and_names_the_study_weights():
     assert "**Not calibrated**: give values for k1" in page
     assert "| k1 | g cm^-1 s^-2 | [1e+06, 1e+08] | non-identifiable | 5e+06 | [open, open] |" in page
     assert "the study's (sigma^2 = each series' mean)" in page and "![fit](fit.png)" in page
+
+
+def test_a_setup_without_shipped_ensembles_simulates_them_into_the_cache(tmp_path, monkeypatch):
+    """A new inflow: the study's ensembles do not fit, so cached_ensembles is asked for this
+    setup's (its own tests show the cache and its reuse)."""
+    import hemolib.ensemble_cache
+
+    calls = []
+    monkeypatch.setattr(hemolib.ensemble_cache, "cached_ensembles",
+                        lambda *args, **kwargs: calls.append((args, kwargs)) or ("t", "v"))
+    study = resolve_setup("windkessel")
+    setup = resolve_setup("windkessel", inflow=1.1 * study.samples)
+    assert setup.ensembles(None, tmp_path / "cache", workers=2) == ("t", "v")
+    (args, kwargs), = calls
+    assert args == ("windkessel", tmp_path / "cache")
+    np.testing.assert_array_equal(kwargs["inflow"], 1.1 * study.samples)
+    assert kwargs["bounds"] is setup.space and kwargs["network"] is setup.network
+    assert kwargs["settings"] is setup.settings and kwargs["workers"] == 2
