@@ -3,6 +3,8 @@ replicates whose fits fail."""
 
 from __future__ import annotations
 
+import concurrent.futures as cf
+
 import numpy as np
 import pytest
 
@@ -156,3 +158,73 @@ def test_a_replicate_the_study_weights_cannot_weight_is_recorded_as_failed():
     assert [r.failed is not None for r in found] == [not m > 0 for m in means]
     assert any(m > 0 for m in means) and any(not m > 0 for m in means)
     assert all("block" in r.failed for r in found if r.failed)
+
+
+class _Runs:
+    """A stand-in data set of the analytic model of test_refinement: its parameters and series."""
+
+    model = "analytic"
+    manifest: dict = {}
+
+    def __init__(self, params):
+        from test_refinement import series
+
+        self.params = np.asarray(params, dtype=float)
+        self.ok = np.ones(len(self.params), bool)
+        self._series = series(self.params)
+
+    def __len__(self):
+        return len(self.params)
+
+    def series(self, qoi):
+        return self._series[qoi]
+
+
+def test_a_refined_coverage_study_uses_the_local_emulators_in_its_error_aware_arm(tmp_path):
+    """Global emulators biased by 0.05 in a (the noise-free error-aware interval of a misses the
+    truth); one refinement around the noise-free fit, with a simulator that is the model
+    itself: the error-aware references and replicates use the blended local model and its
+    covariance, and cover the truth; the study's weights keep the global emulators."""
+    from hemolib.emulator import fit_emulator_set
+    from hemolib.identifiability.coverage_study import coverage_study
+    from test_refinement import SPACE, TRUTH, simulate, series
+
+    train = SPACE.sample(200, 1)
+    emulators = fit_emulator_set(SPACE, train, series(np.clip(train + [0.05, 0.0], 0, 1)), 5, 3)
+    validation, test = _Runs(SPACE.sample(100, 2)), _Runs(TRUTH[None])
+    calls = []
+
+    def counted(params, outputs):
+        calls.append(len(params))
+        return simulate(params, outputs)
+
+    with cf.ThreadPoolExecutor(1) as here:  # no process pool to start: a fast test
+        common = dict(designs=("P1+Q2",), noise_levels=(0.005, 0.01), subsets={"a": ()},
+                      replicates=8, options=ProfileOptions(n_points=11, max_rounds=1),
+                      n_starts=2, chunk=4, executor=here, progress=False)
+        plain = coverage_study(emulators, validation, test, [0], store=tmp_path / "global",
+                               weightings=("error-aware",), **common)
+        refined = coverage_study(emulators, validation, test, [0], store=tmp_path / "refined",
+                                 refine_runs=40, simulate=counted, **common)
+    assert calls == [40]  # one refinement of the one truth and design, every level and subset
+    assert set(refined.local) == {("P1+Q2", 0)} and refined.local["P1+Q2", 0].kind == "local"
+    assert plain.local == {} and all(c.emulators == "global" for c in plain.cells)
+    (entry,) = refined.refinement
+    assert entry["simulated"] == entry["runs"] == 40 and entry["region_noise"] == 0.01 and entry["kind"] == "local"
+    for level, share in entry["emulator_share"].items():
+        assert share < 0.1 * entry["global_emulator_share"][level]
+    used = refined.emulators_used()
+    assert used == {"error-aware": {"P1+Q2": {"0": "refined"}}, "study": {"P1+Q2": {"0": "global"}}}
+    aware = [c for c in refined.cells if c.weighting == "error-aware"]
+    # the global emulators' noise-free interval of a misses the truth; the refined one holds it
+    assert not plain.cells[0].reference.profiles[0].interval.contains(TRUTH[0])
+    assert plain.references_missing_truth() and refined.references_missing_truth() == []
+    assert abs(aware[0].reference.fit.theta[0] - TRUTH[0]) < 0.01
+    # the replicates: unbiased with the refined model, covering; biased with the global one
+    summary, before = refined.summary(0.99), plain.summary(0.99)
+    for level in ("0.005", "0.01"):
+        stats = summary["error-aware"]["P1+Q2"]["a"][level]["0"]["a"]
+        assert stats["n"] == 8 and stats["coverage"] >= 0.75, stats
+        assert abs(stats["bias"]) < 0.01
+        assert abs(before["error-aware"]["P1+Q2"]["a"][level]["0"]["a"]["bias"]) > 0.03
+        assert set(summary["study"]["P1+Q2"]["a"][level]["0"]) == {"a", "b"}

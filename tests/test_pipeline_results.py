@@ -255,6 +255,19 @@ def test_coverage_study(results_dir):
                                 assert finite(s["bias"]), where
                                 m += weighting == "error-aware" and s["identifiable_fraction"] >= 0.5
     assert found["m"] == m
+    # which emulators each truth and design used: refined (with its record) or global
+    refinement = found["settings"]["refinement"]
+    for model in found["settings"]["configs"]:
+        used, local = refinement["used"][model], refinement["local"][model]
+        assert all(w == "global" for by_row in used.get("study", {}).values() for w in by_row.values())
+        for design, by_row in used["error-aware"].items():
+            for row, which in by_row.items():
+                records = [e for e in local if (e["design"], str(e["row"])) == (design, row)]
+                assert which == ("refined" if refinement["runs"][model] else "global"), (model, row)
+                assert len(records) == (which == "refined"), (model, design, row)
+                for e in records:
+                    assert e["simulated"] == refinement["runs"][model] >= e["runs"] > 0
+                    assert e["kind"] in ("local", "global")
 
 
 def test_your_data(results_dir):

@@ -14,25 +14,37 @@ emulators' error covariance; ``"study"``, the published weights (sigma^2 = the
 mean of each data block of each replicate), the emulator taken as exact.
 References and replicates run as resumable parallel tasks
 (:func:`hemolib.tasks.map_resumable`).
+
+With ``refine_runs`` the error-aware arm refines the emulators once per truth and
+design (:func:`refine_once`): new simulations in the region where the
+noise-free profiles at the largest noise level lie within ``refine_margin`` of
+their level, a local emulator there blended into the global one, with an error
+covariance of its own; the noise-free references and every replicate of that
+truth and design (each noise level and subset) then use the blended model and
+the measurement noise plus the local covariance. No refinement per replicate,
+and no fit starts from the true parameters. The study's-weights arm keeps the
+global emulators.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from ..emulator import EmulatorSet
-from ..errors import HemolibError
+from ..emulator import EmulatorSet, filter_applies, in_filter_region
+from ..errors import HemolibError, IdentifiabilityError
 from ..tasks import map_resumable
 from .coverage import (Replicate, coverage_summary, generating_noise, noisy_data,
                        replicate_intervals, with_data)
 from .likelihood import block_weights, design_outputs, make_problem
+from .local import fit_local
 from .models import EmulatedDesign
 from .noise import ErrorModel, MeasurementNoise, design_errors
 from .profiles import CLASSES, ProblemProfiles, ProfileOptions
+from .refinement import ensemble_runs, region_around
 from .study import SUBSETS, _natural, _problem_task, test_data
 
 WEIGHTINGS = ("error-aware", "study")
@@ -40,6 +52,12 @@ WEIGHTINGS = ("error-aware", "study")
 
 REFERENCE_OPTIONS = ProfileOptions(n_points=15, n_probes=2, max_rounds=2, check_every=0)
 """Robust profiles of the noise-free data, the replicates' warm starts."""
+
+REFINE_MARGIN = 8.0
+"""-LL above the level of the noise-free profiles (largest noise level) still inside the
+refined region: a replicate's MLE lies about one standard deviation (chi^2_1) from the
+noise-free one and its ends 1.96 beyond, so |z| up to 1.96 + 2.5 (-LL 1.92 + 8) covers the
+ends of all but about 1 % of the replicates per side."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +78,9 @@ class Cell:
         Profiles of the noise-free data the replicates start from.
     replicates : list of Replicate
         The analysed replicates (failed ones included).
+    emulators : str
+        Which emulators the likelihood used: ``"global"``, or ``"refined"`` (the
+        global ones blended with the local ones of :func:`refine_once`).
     """
 
     weighting: str
@@ -70,6 +91,7 @@ class Cell:
     truth: np.ndarray
     reference: ProblemProfiles
     replicates: list
+    emulators: str = "global"
 
 
 def _replicates_task(args) -> list[Replicate]:
@@ -105,6 +127,17 @@ class CoverageStudy:
     names: tuple
     log_scaled: np.ndarray
     cells: list
+    local: dict = field(default_factory=dict)
+    """{(design, row): LocalEmulator} of the refined error-aware arm (empty: global only)."""
+    refinement: list = field(default_factory=list)
+    """Per refined truth and design: the region, runs, emulators and covariance used."""
+
+    def emulators_used(self) -> dict:
+        """{weighting: {design: {row: "global" or "refined"}}} of the cells."""
+        out: dict = {}
+        for c in self.cells:
+            out.setdefault(c.weighting, {}).setdefault(c.design, {})[str(c.row)] = c.emulators
+        return out
 
     def _natural(self, index: int):
         return lambda value: _natural(self, index, value)
@@ -161,12 +194,76 @@ class CoverageStudy:
                 for c in self.cells if c.weighting == weighting}
 
 
+def refine_once(emulators: EmulatorSet, references: dict, rows: Sequence[int], designs: Sequence[str],
+                subsets: dict, *, runs: int, degree: int = 2, margin: float = REFINE_MARGIN,
+                pad: float = 0.05, seed: int = 0, simulate=None) -> dict:
+    """One round of local refinement per truth and design around the noise-free fit.
+
+    Parameters
+    ----------
+    emulators : EmulatorSet
+        The global emulators.
+    references : dict
+        {(design, subset, row): ProblemProfiles} of the noise-free data (every
+        subset), whose profile points within ``margin`` of their levels span the
+        region (:func:`~hemolib.identifiability.refinement.region_around`).
+    rows, designs, subsets
+        The truths, designs and {subset: fixed parameter names}.
+    runs : int
+        Simulations per truth and design, a Latin hypercube in the region.
+    degree : int
+        Degree of the local PCA-PCE.
+    margin, pad : float
+        Of the region.
+    seed : int
+        Seeds the designs (truth and design add their own offsets) and the folds.
+    simulate : callable
+        ``simulate(params (N, P) natural units, outputs) -> (ok (N,), {qoi: (N, T)})``;
+        called once with the runs of every truth and design.
+
+    Returns
+    -------
+    dict
+        {(design, row): LocalEmulator}.
+    """
+    space = emulators.space
+    bounds = space.theta_bounds
+    full = min(subsets, key=lambda name: len(subsets[name]))  # the subset with every parameter free
+    filtered = ("P1",) if filter_applies(space.model, emulators.training_filter) else ()
+    keys = [(d, row) for d in designs for row in rows]
+    regions, samples, seeds = {}, {}, {}
+    for k, (d, row) in enumerate(keys):
+        regions[d, row] = region_around([references[d, s, row] for s in subsets], bounds, margin, pad)
+        seeds[d, row] = seed + 7919 * (int(row) + 1) + 17 * designs.index(d)
+        samples[d, row] = regions[d, row].space(space).sample(runs, seeds[d, row])
+    outputs = tuple(dict.fromkeys([q for d in designs for q in design_outputs(d)] + list(filtered)))
+    ok, series = simulate(np.vstack([samples[k] for k in keys]), outputs)
+    local, start = {}, 0
+    for d, row in keys:
+        part = slice(start, start + runs)
+        start += runs
+        good = np.asarray(ok[part], dtype=bool).copy()
+        if filtered:  # the local emulators learn where the global ones did
+            good &= in_filter_region(series["P1"][part])
+        params = samples[d, row][good]
+        inside = regions[d, row].weight(space.to_theta(params)) > 0
+        try:
+            local[d, row] = fit_local(emulators, regions[d, row], params[inside],
+                                      {q: series[q][part][good][inside] for q in design_outputs(d)},
+                                      references[d, full, row].fit.theta, degree, seed=seeds[d, row])
+        except IdentifiabilityError as exc:
+            raise IdentifiabilityError(f"refining design {d} at test row {row}: {exc}") from exc
+    return local
+
+
 def coverage_study(emulators: EmulatorSet, validation, test, rows: Sequence[int], *,
                    designs: Sequence[str] = ("D1", "D3"), noise_levels: Sequence[float] = (0.02, 0.05),
                    subsets: dict | None = None, replicates: int = 100,
                    weightings: Sequence[str] = WEIGHTINGS, study_subsets: Sequence[str] = ("a",),
                    options: ProfileOptions = REFERENCE_OPTIONS, n_starts: int = 10,
                    n_validation: int | None = None, chunk: int = 25, seed: int = 0, store=None,
+                   refine_runs: int = 0, refine_degree: int = 2,
+                   refine_margin: float = REFINE_MARGIN, refine_pad: float = 0.05, simulate=None,
                    executor=None, workers: int | None = None, progress: bool = True
                    ) -> CoverageStudy:
     """Replicate noisy experiments and analyse each one.
@@ -209,7 +306,26 @@ def coverage_study(emulators: EmulatorSet, validation, test, rows: Sequence[int]
         ``(seed, row, design, level, r)``) and of the references' starts.
     store : path
         Folder of the resumable results (``references/`` and ``replicates/``, each
-        in a subfolder named by the checksum of its tasks).
+        in a subfolder named by the checksum of its tasks; with refinement also
+        ``region_references/`` and the simulations in ``refinement_runs/``).
+    refine_runs : int
+        Simulations per truth and design refining the error-aware arm's emulators
+        once (:func:`refine_once`; 0: the global emulators). The region comes from
+        error-aware noise-free profiles with the global emulators and the
+        *largest* noise level's measurement noise, whose profiles are the widest,
+        so that it spans the replicates' intervals at every level. Those
+        profiles only place the region; the references the replicates start
+        from are profiled again with the refined model (lowest noise level, the
+        global noise-free fit as an extra start).
+    refine_degree : int
+        Degree of the local PCA-PCE.
+    refine_margin, refine_pad : float
+        Of the region (:data:`REFINE_MARGIN`;
+        :func:`~hemolib.identifiability.refinement.region_around`).
+    simulate : callable, optional
+        ``simulate(params, outputs) -> (ok, {qoi: series})`` of the refinement;
+        default :func:`~hemolib.identifiability.refinement.ensemble_runs` of the
+        model, cached in ``store / "refinement_runs"`` (resumable).
     executor, workers
         Where the tasks run (:func:`hemolib.tasks.map_resumable`).
     progress : bool
@@ -223,46 +339,89 @@ def coverage_study(emulators: EmulatorSet, validation, test, rows: Sequence[int]
     subsets = SUBSETS[space.model] if subsets is None else subsets
     samples = None if n_validation is None else slice(0, n_validation)
     emulator_errors = design_errors(emulators, validation, designs, samples=samples).emulator
-    lowest = min(noise_levels)
+    lowest, highest = min(noise_levels), max(noise_levels)
     store = Path(store)
+    local: dict = {}
 
-    def problem(design, row, subset, whitening=None):
-        model = EmulatedDesign(emulators, design_outputs(design))
-        blocks = [test_data(test, row)[q] for q in model.outputs]
+    def clean_of(design, row):
+        outputs = design_outputs(design)
+        return {q: np.asarray(s, dtype=float)
+                for q, s in test_data(test, row, outputs).items()}
+
+    def problem(design, row, subset, whitening=None, refined=False):
+        item = local.get((design, row)) if refined else None
+        model = (EmulatedDesign(emulators, design_outputs(design)) if item is None
+                 else item.design(emulators))
+        clean = clean_of(design, row)
+        blocks = [clean[q] for q in model.outputs]
         truth = space.to_theta(test.params[row])
         free = np.setdiff1d(np.arange(space.dim), [space.index(n) for n in subsets[subset]])
         return make_problem(model, np.concatenate(blocks), model.block_sizes,
                             whitening=whitening).with_free(free, truth)
 
-    def error_whitening(design, row, level, index):
-        outputs = design_outputs(design)
-        clean = {q: test_data(test, row)[q] for q in outputs}
+    def error_model(design, row, level, refined=False):
+        clean = clean_of(design, row)
         noise = generating_noise(MeasurementNoise("relative", level), clean)
-        return ErrorModel(noise, (emulator_errors[index],)).whitening(
-            outputs, list(clean.values()))
+        item = local.get((design, row)) if refined else None
+        if item is not None:
+            return item.errors(noise)
+        return ErrorModel(noise, (emulator_errors[designs.index(design)],))
+
+    def error_whitening(design, row, level, refined=False):
+        clean = clean_of(design, row)
+        return error_model(design, row, level, refined).whitening(
+            design_outputs(design), list(clean.values()))
+
+    refinement = []
+    if refine_runs and "error-aware" in weightings:
+        region_settings = [(d, s, row) for d in designs for s in subsets for row in rows]
+        region_tasks = [(problem(d, row, s, error_whitening(d, row, highest)), None, options,
+                         n_starts, seed, ()) for d, s, row in region_settings]
+        region_references = dict(zip(region_settings, map_resumable(
+            _reference_task, region_tasks, store / "region_references", executor=executor,
+            workers=workers, progress=progress, name="region profiles", keyed=True)))
+        simulate = simulate or ensemble_runs(space.model, store / "refinement_runs",
+                                             executor=executor, workers=workers, progress=progress)
+        local.update(refine_once(emulators, region_references, rows, designs, subsets,
+                                 runs=refine_runs, degree=refine_degree, margin=refine_margin,
+                                 pad=refine_pad, seed=seed, simulate=simulate))
+        for (d, row), item in local.items():
+            clean = clean_of(d, row)
+            blocks = [clean[q] for q in item.outputs]
+            refinement.append({
+                "design": d, "row": int(row), "simulated": int(refine_runs),
+                **{k: v for k, v in item.describe().items() if k != "start"},
+                "region_noise": float(highest), "margin": float(refine_margin),
+                "emulator_share": {f"{level:g}": error_model(d, row, level, True).emulator_share(
+                    item.outputs, blocks) for level in noise_levels},
+                "global_emulator_share": {f"{level:g}": error_model(d, row, level).emulator_share(
+                    item.outputs, blocks) for level in noise_levels}})
 
     settings = [(w, d, s, row) for w in weightings for d in designs for s in subsets
                 for row in rows if w == "error-aware" or s in study_subsets]
+    refined_of = {setting: setting[0] == "error-aware" and (setting[1], setting[3]) in local
+                  for setting in settings}
     reference_tasks = [
-        (problem(d, row, s, error_whitening(d, row, lowest, designs.index(d))
-                 if w == "error-aware" else None), None, options, n_starts, seed, ())
+        (problem(d, row, s, error_whitening(d, row, lowest, refined_of[w, d, s, row])
+                 if w == "error-aware" else None, refined_of[w, d, s, row]), None, options, n_starts,
+         seed, (local[d, row].start,) if refined_of[w, d, s, row] else ())
         for w, d, s, row in settings]
     references = dict(zip(settings, map_resumable(
         _reference_task, reference_tasks, store / "references", executor=executor,
         workers=workers, progress=progress, name="reference profiles", keyed=True)))
     cells, tasks = [], []
     for (w, d, s, row) in settings:
-        outputs = design_outputs(d)
-        clean = {q: np.asarray(test_data(test, row)[q], dtype=float) for q in outputs}
+        refined = refined_of[w, d, s, row]
+        clean = clean_of(d, row)
         for k, level in enumerate(noise_levels):
             index = designs.index(d)
-            whitening = error_whitening(d, row, level, index) if w == "error-aware" else None
+            whitening = error_whitening(d, row, level, refined) if w == "error-aware" else None
             noise = generating_noise(MeasurementNoise("relative", level), clean)
             seeds = [(seed, row, index, k, r) for r in range(replicates)]
             cells.append(Cell(w, d, s, float(level), int(row), space.to_theta(test.params[row]),
-                              references[w, d, s, row], []))
+                              references[w, d, s, row], [], "refined" if refined else "global"))
             for start in range(0, replicates, chunk):
-                tasks.append((len(cells) - 1, (problem(d, row, s, whitening),
+                tasks.append((len(cells) - 1, (problem(d, row, s, whitening, refined),
                                                references[w, d, s, row], clean, noise,
                                                seeds[start:start + chunk], w == "study")))
     results = map_resumable(_replicates_task, [t for _, t in tasks], store / "replicates",
@@ -270,7 +429,8 @@ def coverage_study(emulators: EmulatorSet, validation, test, rows: Sequence[int]
                             name="replicate chunks", keyed=True)
     for (c, _), found in zip(tasks, results):
         cells[c].replicates.extend(found)
-    return CoverageStudy(space.model, tuple(space.names), np.asarray(space.log_scaled), cells)
+    return CoverageStudy(space.model, tuple(space.names), np.asarray(space.log_scaled), cells,
+                         local, refinement)
 
 
 def pooled_coverage(summary: dict, weighting: str = "error-aware") -> dict:

@@ -137,16 +137,18 @@ def _moves(old: Sequence[StudyResult], new: Sequence[StudyResult], bounds: np.nd
     return float(mle), float(ends)
 
 
-def ensemble_runs(model: str, store, executor=None, progress: bool = False):
+def ensemble_runs(model: str, store, executor=None, progress: bool = False,
+                  workers: int | None = None):
     """The default simulator of :func:`refine_studies`: ``simulate(params, outputs) -> (ok,
     {qoi: series})`` running :func:`~hemolib.run_ensemble` with the model's preset, cached in
-    ``store`` under a name of the parameters' checksum (an interrupted round resumes)."""
+    ``store`` under a name of the parameters' checksum (an interrupted round resumes), on
+    ``executor`` or else a pool of ``workers`` processes (default all cores)."""
     from ..ensemble import run_ensemble
 
     def simulate(params: np.ndarray, outputs: Sequence[str]):
         digest = hashlib.sha1(np.ascontiguousarray(params).tobytes()).hexdigest()[:12]
         done = run_ensemble(model, params, store=Path(store) / digest, executor=executor,
-                            progress=progress)
+                            progress=progress, workers=workers)
         return done.ok, {q: done.series(q) for q in outputs}
 
     return simulate
