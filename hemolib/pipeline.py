@@ -31,8 +31,8 @@ QUICK: dict[str, dict] = {
     "05_simulator_check": {"stride": 5, "pde_points": 5, "n_train": 600, "degree": 3, "n_points": 11,
                            "n_starts": 2},
     "06_coverage": {"n_train": 600, "degree": 3, "n_truths": 1, "replicates": 4, "n_points": 9,
-                    "max_rounds": 1, "n_starts": 2, "chunk": 2, "refine_runs": 40,
-                    "refine_degree": 1},
+                    "max_rounds": 1, "n_starts": 2, "chunk": 2,
+                    "refine_runs": {"windkessel": 40, "structured-tree": 0}, "refine_degree": 1},
     "07_your_data": {"n_points": 9, "n_starts": 2, "max_rounds": 1},
 }
 """Parameter overrides of quick mode, per notebook."""

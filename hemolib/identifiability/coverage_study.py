@@ -232,7 +232,7 @@ def refine_once(emulators: EmulatorSet, references: dict, rows: Sequence[int], d
     filtered = ("P1",) if filter_applies(space.model, emulators.training_filter) else ()
     keys = [(d, row) for d in designs for row in rows]
     regions, samples, seeds = {}, {}, {}
-    for k, (d, row) in enumerate(keys):
+    for d, row in keys:
         regions[d, row] = region_around([references[d, s, row] for s in subsets], bounds, margin, pad)
         seeds[d, row] = seed + 7919 * (int(row) + 1) + 17 * designs.index(d)
         samples[d, row] = regions[d, row].space(space).sample(runs, seeds[d, row])
