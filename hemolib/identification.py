@@ -410,7 +410,7 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     reduced = None
     if held:
         (reduced,) = run_study(emulators, data.series, subsets={"reduced": tuple(held)},
-                               fixed_at=held if source == "given" else "full fit", **common)
+                               fixed_at=held, **common)
     theta = (reduced or full).fit.theta
     estimate = space.as_dict(space.from_theta(theta))
     simulation = simulate(model, estimate, inflow=setup.samples, settings=setup.settings,

@@ -207,3 +207,22 @@ def test_a_setup_without_shipped_ensembles_simulates_them_into_the_cache(tmp_pat
     np.testing.assert_array_equal(kwargs["inflow"], 1.1 * study.samples)
     assert kwargs["bounds"] is setup.space and kwargs["network"] is setup.network
     assert kwargs["settings"] is setup.settings and kwargs["workers"] == 2
+
+
+def test_full_fit_holds_the_full_fits_values_and_the_estimate_keeps_them(tmp_path):
+    """Structured tree, the study's shipped ensembles, noise-free test row 0 measured at the
+    analysis instants: ``fixed="full-fit"`` holds every non-identifiable parameter at the
+    MLE with every parameter free, and the calibrated estimate carries those values."""
+    test = load_dataset(DATA / "structured-tree/test.npz")
+    rows = [f"{t:.8f}, {p:.8f}, {q:.8f}" for t, p, q in
+            zip(test.t, test.series("P1")[0], test.series("Q3")[0])]
+    path = _write(tmp_path / "st.csv", "t [s], P1 [mmHg], Q3 [mL/s]\n" + "\n".join(rows))
+    result = identify("structured-tree", path, noise={"P1": "2%", "Q3": "2%"}, fixed=FULL_FIT,
+                      n_points=5, n_starts=2, max_rounds=1, progress=False)
+    assert result.held and result.held_source == "full fit" and result.reduced is not None
+    full_fit = result.space.from_theta(result.full.fit.theta)
+    for name, value in result.held.items():
+        assert result.classes()[name] != "identifiable"
+        assert value == pytest.approx(full_fit[result.space.index(name)], rel=1e-12)
+        assert result.estimate[name] == pytest.approx(value, rel=1e-12)
+    assert set(result.classes("reduced")) == set(result.space.names) - set(result.held)
