@@ -223,6 +223,10 @@ def cmd_identify(args: argparse.Namespace) -> int:
                   f"{'open' if high is None else f'{high:.4g}'}]")
     elif result.needs_values:
         print(f"not calibrated: give --fix values for {', '.join(result.needs_values)}")
+    if not result.emulator_check["consistent"]:
+        print("warning: the emulators are biased at the estimate beyond their error model "
+              f"(Mahalanobis^2 per instant {result.emulator_check['mahalanobis_per_dof']:.2f}); "
+              "see the report")
     print(f"report: {page}")
     return 0
 

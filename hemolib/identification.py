@@ -19,8 +19,10 @@ one call:
    MLE and intervals are conditional on those values. Without values for every
    non-identifiable parameter this step is skipped and the result says which
    values are needed.
-3. **Does the estimate reproduce the data?** The PDE is simulated at the
-   estimate and compared with the measured samples at their own instants.
+3. **Does the estimate reproduce the data, and can the emulators be trusted
+   there?** The PDE is simulated at the estimate and compared with the
+   measured samples at their own instants, and with the emulators: an
+   emulator error beyond its own error model is flagged (:func:`emulator_check`).
 
 :func:`hemolib.identification_report.write_report` writes the result as files a
 person opens (``summary.json``, a parameter table, figures, ``report.md``).
@@ -97,6 +99,8 @@ class Identification:
         {qoi: {"rms", "sd", "ratio"}}: RMS of measured minus simulated samples at
         the measurement instants [hemolib units], the noise sd (None for the
         study's weights) and their ratio (about 1 when the fit explains the data).
+    emulator_check : dict
+        The emulators against the PDE at the estimate (:func:`emulator_check`).
     errors : dict
         The error model (:meth:`~hemolib.identifiability.ErrorModel.describe`).
     setup : dict
@@ -117,6 +121,7 @@ class Identification:
     estimate: dict[str, float]
     simulation: SimulationResult
     fit_quality: dict
+    emulator_check: dict
     errors: dict
     setup: dict = field(default_factory=dict)
 
@@ -296,6 +301,35 @@ def fit_quality(data: Measurements, simulation: SimulationResult) -> dict:
     return out
 
 
+EMULATOR_CHECK_LEVEL = 1e-3
+"""An emulator error at the estimate beyond the upper 0.1 % of its error model is flagged."""
+
+
+def emulator_check(residual: np.ndarray, covariance: np.ndarray) -> dict:
+    """Whether the emulators' error at the estimate (PDE minus emulated series, concatenated
+    over the design's quantities at the analysis instants) is one their error model allows.
+
+    Under the model the squared Mahalanobis norm r^T C^-1 r of n instants is
+    chi-square with n degrees of freedom; ``consistent`` is false when its upper
+    tail probability is below :data:`EMULATOR_CHECK_LEVEL`: the emulators are
+    biased there beyond their stated error, and intervals built on them may be
+    misplaced (too narrow, or excluding the truth).
+
+    Returns
+    -------
+    dict
+        ``mahalanobis_per_dof`` (about 1 when consistent), ``instants`` n,
+        ``p_value`` and ``consistent``.
+    """
+    from .identifiability import mahalanobis_per_dof
+
+    residual = np.asarray(residual, dtype=float)
+    norm = float(mahalanobis_per_dof(covariance, residual[None])[0])
+    p_value = float(chi2.sf(norm * residual.size, residual.size))
+    return {"mahalanobis_per_dof": norm, "instants": int(residual.size), "p_value": p_value,
+            "consistent": p_value >= EMULATOR_CHECK_LEVEL}
+
+
 def _intervals(result, space: ParameterSpace, levels: Sequence[float], options) -> dict:
     """{name: {level: [lower, upper]}} in natural units (None where open)."""
     from .identifiability import interval_at
@@ -415,11 +449,15 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     estimate = space.as_dict(space.from_theta(theta))
     simulation = simulate(model, estimate, inflow=setup.samples, settings=setup.settings,
                           network=setup.network, bounds=space)
+    condensed, emulated = simulation.condensed(), emulators.predict(
+        space.from_theta(theta)[None], outputs)
+    residual = np.concatenate([getattr(condensed, parse_qoi(q)[0])[parse_qoi(q)[1]] - emulated[q][0]
+                               for q in outputs])
     intervals = {"full": _intervals(full, space, levels, options)}
     if reduced is not None:
         intervals["reduced"] = _intervals(reduced, space, levels, options)
     return Identification(model, data, design, space, levels, full, reduced, held, source, needs,
                           intervals, estimate, simulation, fit_quality(data, simulation),
-                          errors.describe(), setup.describe() | {
+                          emulator_check(residual, errors.emulator[0].matrix), errors.describe(), setup.describe() | {
                               "train_sha256": train.manifest.get("sha256"),
                               "validation_sha256": validation.manifest.get("sha256")})

@@ -70,6 +70,7 @@ def summary(result) -> dict:
         "conditional": bool(result.held),
         "parameters": _parameter_rows(result),
         "fit_quality": result.fit_quality,
+        "emulator_check": result.emulator_check,
         "simulation": {"cycles": result.simulation.cycles,
                        "converged": bool(result.simulation.converged)}}
 
@@ -179,6 +180,18 @@ def report_markdown(record: dict, figures: list[str], comments: list[str]) -> st
               "cm^2) and its ratio to the noise sd: about 1 when the model explains the data up "
               "to the noise.", "", _markdown_table(["series", "RMS", "noise sd", "RMS / sd"],
                                                     table), ""]
+    check = record["emulator_check"]
+    if check["consistent"]:
+        lines += [f"The emulators' error at the estimate is within their error model (squared "
+                  f"Mahalanobis norm per instant {check['mahalanobis_per_dof']:.2f}, p = "
+                  f"{check['p_value']:.2g}).", ""]
+    else:
+        lines += [f"**Warning: the emulators are biased at the estimate** beyond their error "
+                  f"model (squared Mahalanobis norm per instant {check['mahalanobis_per_dof']:.2f} "
+                  f"over {check['instants']} instants, p = {check['p_value']:.2g}): the intervals "
+                  "may be misplaced or too narrow, and a parameter called identifiable may not "
+                  "be. Refine the emulators locally (more training runs near the estimate) "
+                  "before relying on them.", ""]
     noise = record["errors"]["measurement"]
     if noise["kind"] == "study":
         lines += ["Weights: the study's (sigma^2 = each series' mean), which depend on the units: "

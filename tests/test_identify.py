@@ -166,6 +166,8 @@ def test_identify_on_the_example_from_the_command_line(tmp_path, capsys):
                 low, high = entry["ci"]["0.999"]
                 assert low <= truth[row["name"]] <= high, row["name"]
     assert all(0.8 <= q["ratio"] <= 1.25 for q in record["fit_quality"].values())
+    assert set(record["emulator_check"]) == {"mahalanobis_per_dof", "instants", "p_value",
+                                             "consistent"}
     page = (out / "report.md").read_text()
     assert "SYNTHETIC patient" in page and "conditional on these held values" in page
     with (out / "parameters.csv").open() as handle:
@@ -182,6 +184,8 @@ def test_the_report_asks_for_values_and_names_the_study_weights():
     record = {"model": "windkessel", "design": "P1", "levels": [0.95, 0.999], "class_level": 0.95,
               "parameters": [row], "identifiable": [], "held": {}, "held_source": None,
               "needs_values": ["k1"], "fit_quality": {"P1": {"rms": 1.0, "sd": None, "ratio": None}},
+              "emulator_check": {"mahalanobis_per_dof": 40.0, "instants": 32, "p_value": 0.0,
+                                 "consistent": False},
               "errors": {"measurement": {"kind": "study", "sd": None}}}
     page = report_markdown(record, ["fit.png"], ["SYNTHETIC"])
     assert "> SYNTHETIC" in page and "from P1" in page
@@ -189,6 +193,7 @@ def test_the_report_asks_for_values_and_names_the_study_weights():
     assert "**Not calibrated**: give values for k1" in page
     assert "| k1 | g cm^-1 s^-2 | [1e+06, 1e+08] | non-identifiable | 5e+06 | [open, open] |" in page
     assert "the study's (sigma^2 = each series' mean)" in page and "![fit](fit.png)" in page
+    assert "Warning: the emulators are biased at the estimate" in page
 
 
 def test_a_setup_without_shipped_ensembles_simulates_them_into_the_cache(tmp_path, monkeypatch):
@@ -226,3 +231,17 @@ def test_full_fit_holds_the_full_fits_values_and_the_estimate_keeps_them(tmp_pat
         assert value == pytest.approx(full_fit[result.space.index(name)], rel=1e-12)
         assert result.estimate[name] == pytest.approx(value, rel=1e-12)
     assert set(result.classes("reduced")) == set(result.space.names) - set(result.held)
+
+
+def test_emulator_check_accepts_errors_of_its_model_and_flags_larger_ones():
+    from hemolib.identification import emulator_check
+
+    rng = np.random.default_rng(2)
+    factor = rng.normal(size=(64, 64)) / 8
+    covariance = factor @ factor.T + 0.1 * np.eye(64)
+    draws = rng.multivariate_normal(np.zeros(64), covariance, 200)
+    checks = [emulator_check(r, covariance) for r in draws]
+    assert np.mean([c["mahalanobis_per_dof"] for c in checks]) == pytest.approx(1.0, abs=0.05)
+    assert np.mean([c["consistent"] for c in checks]) > 0.99  # 1e-3 false alarms expected
+    biased = emulator_check(draws[0] + 3 * np.sqrt(np.diag(covariance)), covariance)
+    assert not biased["consistent"] and biased["p_value"] < 1e-3 and biased["instants"] == 64
