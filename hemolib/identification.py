@@ -89,6 +89,8 @@ class Identification:
         ``"given"`` (the caller's values), ``"full fit"`` or None.
     needs_values : tuple of str
         Non-identifiable parameters without a value: give them to calibrate the rest.
+    given : tuple of str
+        The parameters ``fixed`` gave values for (those of identifiable ones are not used).
     intervals : dict
         {"full" | "reduced": {name: {level: (lower, upper) natural units, None where open}}}.
     estimate : dict
@@ -117,6 +119,7 @@ class Identification:
     held: dict[str, float]
     held_source: str | None
     needs_values: tuple[str, ...]
+    given: tuple[str, ...]
     intervals: dict
     estimate: dict[str, float]
     simulation: SimulationResult
@@ -456,8 +459,9 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     intervals = {"full": _intervals(full, space, levels, options)}
     if reduced is not None:
         intervals["reduced"] = _intervals(reduced, space, levels, options)
+    given = tuple(fixed) if isinstance(fixed, Mapping) else ()
     return Identification(model, data, design, space, levels, full, reduced, held, source, needs,
-                          intervals, estimate, simulation, fit_quality(data, simulation),
+                          given, intervals, estimate, simulation, fit_quality(data, simulation),
                           emulator_check(residual, errors.emulator[0].matrix), errors.describe(), setup.describe() | {
                               "train_sha256": train.manifest.get("sha256"),
                               "validation_sha256": validation.manifest.get("sha256")})

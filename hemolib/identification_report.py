@@ -65,7 +65,7 @@ def summary(result) -> dict:
         "measurements": result.measurements.describe(),
         "setup": result.setup, "errors": result.errors,
         "identifiable": list(result.identifiable),
-        "held": result.held, "held_source": result.held_source,
+        "held": result.held, "held_source": result.held_source, "given": list(result.given),
         "needs_values": list(result.needs_values),
         "conditional": bool(result.held),
         "parameters": _parameter_rows(result),
@@ -157,7 +157,11 @@ def report_markdown(record: dict, figures: list[str], comments: list[str]) -> st
         lines += [f"**Calibrated** with {held} held at {source}. The calibrated values and "
                   "intervals are conditional on these held values: other values give other "
                   "estimates.", ""]
-    elif record["needs_values"]:
+    unused = [name for name in record["given"] if name in record["identifiable"]]
+    if unused:
+        lines += [f"Values given for {', '.join(unused)} are not used: the data identify "
+                  f"{'them' if len(unused) > 1 else 'it'}.", ""]
+    if not record["held"] and record["needs_values"]:
         lines += [f"**Not calibrated**: give values for {', '.join(record['needs_values'])} "
                   "(`fixed={...}`, or `--fix NAME=VALUE` on the command line) to hold them and "
                   "calibrate the identifiable parameters.", ""]

@@ -183,6 +183,7 @@ def test_the_report_asks_for_values_and_names_the_study_weights():
            "mle": 5e6, "ci": {"0.95": [None, None], "0.999": [None, None]}, "held_at": None}
     record = {"model": "windkessel", "design": "P1", "levels": [0.95, 0.999], "class_level": 0.95,
               "parameters": [row], "identifiable": [], "held": {}, "held_source": None,
+              "given": [],
               "needs_values": ["k1"], "fit_quality": {"P1": {"rms": 1.0, "sd": None, "ratio": None}},
               "emulator_check": {"mahalanobis_per_dof": 40.0, "instants": 32, "p_value": 0.0,
                                  "consistent": False},
@@ -194,6 +195,9 @@ def test_the_report_asks_for_values_and_names_the_study_weights():
     assert "| k1 | g cm^-1 s^-2 | [1e+06, 1e+08] | non-identifiable | 5e+06 | [open, open] |" in page
     assert "the study's (sigma^2 = each series' mean)" in page and "![fit](fit.png)" in page
     assert "Warning: the emulators are biased at the estimate" in page
+    assert "are not used" not in page
+    given = report_markdown(record | {"identifiable": ["Rp1"], "given": ["Rp1", "k2"]}, [], [])
+    assert "Values given for Rp1 are not used: the data identify it." in given
 
 
 def test_a_setup_without_shipped_ensembles_simulates_them_into_the_cache(tmp_path, monkeypatch):
