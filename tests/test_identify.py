@@ -12,8 +12,9 @@ import pytest
 from hemolib.cli import main
 from hemolib.datasets import load_dataset
 from hemolib.errors import BoundsError, DatasetError, MeasurementError, ParameterError
-from hemolib.identifiability import (MeasurementNoise, ProfileOptions, THRESHOLD, fit_mle,
-                                     interval_at, make_problem, profile_problem)
+from hemolib.identifiability import (THRESHOLD, EmulatorCovariance, ErrorModel, MeasurementNoise,
+                                     ProfileOptions, fit_mle, interval_at, make_problem,
+                                     profile_problem)
 from hemolib.identification import (FULL_FIT, held_values, identify, level_delta, measurement_noise,
                               resolve_setup)
 from hemolib.measurements import analysis_instants, periodic_smoother, read_measurements
@@ -39,6 +40,12 @@ def test_resampled_noise_has_the_covariance_of_its_smoother():
                                                                                         blocks)
         norms = np.sum(resampled * np.linalg.solve(covariance, resampled.T).T, axis=1) / 32
         assert np.mean(norms) == pytest.approx(expected, abs=0.05)
+    # an emulator error as large as that measurement noise has a share of 1 (mean eigenvalue of
+    # the emulator covariance whitened by the measurement's variances, 0.65 sd^2 here)
+    shape = smoother @ smoother.T
+    emulator = EmulatorCovariance(("P1",), (32,), 0.25 * shape)
+    errors = ErrorModel(MeasurementNoise("absolute", {"P1": 0.5}, shape=shape), (emulator,))
+    assert errors.emulator_share(["P1"], blocks) == pytest.approx(1.0)
 
 
 def _write(path, text):

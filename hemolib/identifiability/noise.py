@@ -303,7 +303,7 @@ class ErrorModel:
         emulator = self.emulator_block(outputs)
         if emulator is None:
             return 0.0
-        scale = 1.0 / np.sqrt(self.measurement.variances(outputs, blocks))
+        scale = 1.0 / np.sqrt(np.diag(self.measurement.covariance(outputs, blocks)))
         return float(np.trace(emulator * np.outer(scale, scale)) / scale.size)
 
     def without_emulator(self) -> "ErrorModel":
