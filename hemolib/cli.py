@@ -203,7 +203,7 @@ def _parse_fixed(items: list[str]):
 
 def cmd_identify(args: argparse.Namespace) -> int:
     from .identification import identify
-    from .identification_report import write_report
+    from .identification_report import interval_text, write_report
 
     result = identify(args.model, args.data, inflow=args.inflow, network=args.network,
                       bounds=args.bounds, noise=args.noise or None,
@@ -217,10 +217,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
         held = ", ".join(f"{k} = {v:.4g}" for k, v in result.held.items())
         print(f"calibrated with {held} held ({result.held_source}):")
         for name, ends in result.intervals["reduced"].items():
-            low, high = ends[result.levels[0]]
             print(f"  {name} = {result.estimate[name]:.4g}  {100 * result.levels[0]:g} % interval "
-                  f"[{'open' if low is None else f'{low:.4g}'}, "
-                  f"{'open' if high is None else f'{high:.4g}'}]")
+                  f"{interval_text(ends[result.levels[0]])}")
     elif result.needs_values:
         print(f"not calibrated: give --fix values for {', '.join(result.needs_values)}")
     if not result.emulator_check["consistent"]:
@@ -343,9 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--inflow", metavar="FILE.csv",
                        help="MPA inflow 't [s], Q1 [mL/s]' over one beat (its period is the "
                             "measurements'); default the built-in 0.9 s pulse")
-    ident.add_argument("--network", metavar="FILE.json", help="vessel lengths and radii [cm]")
-    ident.add_argument("--bounds", metavar="FILE.json",
-                       help="{name: [lower, upper]} in natural units replacing the study's bounds")
+    _add_setup_arguments(ident)
     ident.add_argument("--noise", action="append", default=[], metavar="QOI=SD",
                        help="noise sd of a measured column, e.g. P1=2mmHg or Q2=5%% (of the "
                             "column's maximum), repeated for every column; none: the study's "

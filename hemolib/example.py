@@ -72,10 +72,7 @@ def write_measurements(path: str | os.PathLike, inflow: str | os.PathLike) -> Pa
     result = simulate(MODEL, TRUTH, inflow=inflow)
     period = result.settings.period
     t = np.arange(SAMPLES_PER_CYCLE) * (period / SAMPLES_PER_CYCLE)
-    clean = {}
-    for qoi in COLUMNS:
-        quantity, vessel = parse_qoi(qoi)
-        clean[qoi] = np.interp(t, result.t, getattr(result, quantity)[vessel, 1], period=period)
+    clean = {qoi: result.midpoint(qoi, t) for qoi in COLUMNS}
     noisy = noisy_data(clean, MeasurementNoise("relative", NOISE), SEED)
     columns = [t] + [noisy[q] / CONVERSIONS[parse_qoi(q)[0]][unit] for q, unit in COLUMNS.items()]
     _write_csv(Path(path), ["t [s]"] + [f"{q} [{u}]" for q, u in COLUMNS.items()],

@@ -39,13 +39,14 @@ from typing import Mapping, Sequence
 import numpy as np
 from scipy.stats import chi2
 
-from .datasets import load_dataset, parse_qoi
+from .datasets import load_dataset
 from .errors import IdentifiabilityError, MeasurementError, ParameterError
 from .measurements import Measurements, analysis_instants, check_period, read_measurements
 from .network import Network
 from .parameters import ParameterSpace, check_model, parameter_space
 from .simulator import SimulationResult, preset, simulate
 from .simulator.inflow import resolve_inflow
+from .simulator.result import condensed_slice
 
 STUDY_LEVELS = (0.95, 0.999)
 """Confidence levels of every reported interval: the class is decided at the first."""
@@ -139,13 +140,6 @@ class Identification:
     def identifiable(self) -> tuple[str, ...]:
         """Parameters identifiable with every parameter free."""
         return tuple(n for n, c in self.classes().items() if c == "identifiable")
-
-
-def _thread_limited(function, *args, **kwargs):
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(1, "blas"):
-        return function(*args, **kwargs)
 
 
 @dataclass(frozen=True)
@@ -292,12 +286,9 @@ def fit_quality(data: Measurements, simulation: SimulationResult) -> dict:
     """{qoi: {"rms", "sd", "ratio"}}: RMS of the measured samples minus the simulated
     midpoint series interpolated (periodically, linearly) to the samples' instants, in
     hemolib's units; the noise sd (None without a noise level) and rms / sd."""
-    period = simulation.settings.period
     out = {}
     for qoi, measured in data.samples.items():
-        quantity, vessel = parse_qoi(qoi)
-        series = getattr(simulation, quantity)[vessel, 1]
-        simulated = np.interp(np.mod(data.times, period), simulation.t, series, period=period)
+        simulated = simulation.midpoint(qoi, data.times)
         rms = float(np.sqrt(np.mean((measured - simulated) ** 2)))
         sd = data.sd(qoi)
         out[qoi] = {"rms": rms, "sd": sd, "ratio": None if sd is None else rms / sd}
@@ -335,6 +326,8 @@ def emulator_check(residual: np.ndarray, covariance: np.ndarray) -> dict:
 
 def _intervals(result, space: ParameterSpace, levels: Sequence[float], options) -> dict:
     """{name: {level: [lower, upper]}} in natural units (None where open)."""
+    from threadpoolctl import threadpool_limits
+
     from .identifiability import interval_at
     from .identifiability.study import _natural
 
@@ -342,9 +335,9 @@ def _intervals(result, space: ParameterSpace, levels: Sequence[float], options) 
     for index, prof in result.profiles.items():
         per_level = {}
         for level in levels:
-            interval = (prof.interval if level == levels[0] else
-                        _thread_limited(interval_at, result.problem, prof, level_delta(level),
-                                        options))
+            with threadpool_limits(1, "blas"):  # as the profiles were computed
+                interval = (prof.interval if level == levels[0] else
+                            interval_at(result.problem, prof, level_delta(level), options))
             per_level[level] = [_natural(space, index, end)
                                 for end in (interval.lower, interval.upper)]
         out[space.names[index]] = per_level
@@ -452,10 +445,9 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     estimate = space.as_dict(space.from_theta(theta))
     simulation = simulate(model, estimate, inflow=setup.samples, settings=setup.settings,
                           network=setup.network, bounds=space)
-    condensed, emulated = simulation.condensed(), emulators.predict(
-        space.from_theta(theta)[None], outputs)
-    residual = np.concatenate([getattr(condensed, parse_qoi(q)[0])[parse_qoi(q)[1]] - emulated[q][0]
-                               for q in outputs])
+    emulated = emulators.predict(space.from_theta(theta)[None], outputs)
+    instants = condensed_slice(simulation.t.size)  # the emulated series' instants
+    residual = np.concatenate([simulation.midpoint(q)[instants] - emulated[q][0] for q in outputs])
     intervals = {"full": _intervals(full, space, levels, options)}
     if reduced is not None:
         intervals["reduced"] = _intervals(reduced, space, levels, options)

@@ -79,7 +79,8 @@ def _format(value) -> str:
     return "open" if value is None else f"{value:.4g}"
 
 
-def _interval_text(ends) -> str:
+def interval_text(ends) -> str:
+    """``[lower, upper]`` with 4 significant digits, ``open`` for an open end."""
     return f"[{_format(ends[0])}, {_format(ends[1])}]"
 
 
@@ -119,12 +120,12 @@ def plot_fit(result):
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.2), squeeze=False)
     period = simulation.settings.period
     for ax, qoi in zip(axes[0], names):
-        quantity, vessel = parse_qoi(qoi)
+        quantity = parse_qoi(qoi)[0]
         unit = data.units[qoi]
         factor = unit_factor(quantity, unit)  # file unit -> hemolib's
         t_data = np.mod(data.times, period)
         ax.plot(t_data, data.samples[qoi] / factor, ".", ms=3, color="0.3", label="measured")
-        ax.plot(simulation.t, getattr(simulation, quantity)[vessel, 1] / factor, color="C3",
+        ax.plot(simulation.t, simulation.midpoint(qoi) / factor, color="C3",
                 lw=1.4, label="PDE at the estimate")
         ax.set_xlabel("time in the cycle [s]")
         ax.set_ylabel(f"{qoi_label(qoi, unit=False)} [{unit}]")
@@ -167,13 +168,13 @@ def report_markdown(record: dict, figures: list[str], comments: list[str]) -> st
                   "calibrate the identifiable parameters.", ""]
     header = ["parameter", "unit", "bounds", "class", "MLE"] + [
         f"{_level_text(level)} interval" for level in levels]
-    table = [[r["name"], r["unit"], _interval_text(r["bounds"]), r["class"], _format(r["mle"])]
-             + [_interval_text(r["ci"][str(level)]) for level in levels] for r in rows]
+    table = [[r["name"], r["unit"], interval_text(r["bounds"]), r["class"], _format(r["mle"])]
+             + [interval_text(r["ci"][str(level)]) for level in levels] for r in rows]
     lines += ["## Every parameter free", "", _markdown_table(header, table), ""]
     calibrated = [r for r in rows if "calibrated" in r]
     if calibrated:
         table = [[r["name"], r["unit"], r["calibrated"]["class"], _format(r["calibrated"]["mle"])]
-                 + [_interval_text(r["calibrated"]["ci"][str(level)]) for level in levels]
+                 + [interval_text(r["calibrated"]["ci"][str(level)]) for level in levels]
                  for r in calibrated]
         lines += ["## Calibrated (conditional on the held values)", "",
                   _markdown_table(header[:2] + header[3:], table), ""]

@@ -12,6 +12,7 @@ import pytest
 from hemolib.cli import main
 from hemolib.datasets import load_dataset
 from hemolib.errors import BoundsError, DatasetError, MeasurementError, ParameterError
+from hemolib import simulate
 from hemolib.identifiability import (THRESHOLD, EmulatorCovariance, ErrorModel, MeasurementNoise,
                                      ProfileOptions, fit_mle, interval_at, make_problem,
                                      profile_problem)
@@ -46,6 +47,17 @@ def test_resampled_noise_has_the_covariance_of_its_smoother():
     emulator = EmulatorCovariance(("P1",), (32,), 0.25 * shape)
     errors = ErrorModel(MeasurementNoise("absolute", {"P1": 0.5}, shape=shape), (emulator,))
     assert errors.emulator_share(["P1"], blocks) == pytest.approx(1.0)
+
+
+def test_the_midpoint_series_of_a_simulation_at_any_instants():
+    result = simulate("windkessel", {"k1": 1e7, "k2": -20, "k3": 1e5, "Rp1": 2, "Rp2": 2,
+                                     "Rd1": 8, "Rd2": 8, "CT1": 0.3, "CT2": 0.3})
+    np.testing.assert_array_equal(result.midpoint("Q3"), result.flow[2, 1])
+    period = result.settings.period
+    np.testing.assert_allclose(result.midpoint("P1", result.t[[3, 100]] + 2 * period),
+                               result.pressure[0, 1, [3, 100]], rtol=1e-12)
+    halfway = 0.5 * (result.t[10] + result.t[11])  # linear between output instants
+    assert result.midpoint("A2", [halfway])[0] == pytest.approx(result.area[1, 1, 10:12].mean())
 
 
 def _write(path, text):

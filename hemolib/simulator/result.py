@@ -94,6 +94,19 @@ class SimulationResult:
     locations: tuple[str, ...] = LOCATIONS
     network: Network = field(default_factory=pulmonary_network, repr=False)
 
+    def midpoint(self, qoi: str, times: np.ndarray | None = None) -> np.ndarray:
+        """The midpoint series of ``qoi`` (``"P1"``, ``"Q3"``, ...; mmHg, mL/s or cm^2) at the
+        output instants :attr:`t`, or interpolated linearly and periodically to ``times`` [s]
+        (any, taken modulo the period)."""
+        from ..datasets import parse_qoi
+
+        quantity, vessel = parse_qoi(qoi)
+        series = getattr(self, quantity)[vessel, 1]
+        if times is None:
+            return series
+        period = self.settings.period
+        return np.interp(np.mod(times, period), self.t, series, period=period)
+
     def condensed(self) -> CondensedResult:
         """The 32-sample midpoint series of the study.
 
