@@ -186,12 +186,17 @@ class ParameterSpace:
         return out
 
     def from_theta(self, theta: np.ndarray) -> np.ndarray:
-        """theta' -> natural units; shape (..., P)."""
+        """theta' -> natural units; shape (..., P). A log-scaled bound maps back onto the bound
+        exactly (exp(log b) may round past it, which the bounds check would refuse)."""
         theta = np.asarray(theta, dtype=float)
         out = theta.copy()
         logs = np.array(self.log_scaled)
         out[..., logs] = np.exp(theta[..., logs])
-        return out
+        lower, upper = np.array(self.lower), np.array(self.upper)
+        rounding = logs & (np.abs(out - lower) <= 1e-12 * np.abs(lower))
+        out = np.where(rounding, lower, out)
+        rounding = logs & (np.abs(out - upper) <= 1e-12 * np.abs(upper))
+        return np.where(rounding, upper, out)
 
     def theta_to_unit(self, theta: np.ndarray) -> np.ndarray:
         """theta' -> the Legendre box [-1, 1]^P."""

@@ -37,6 +37,18 @@ def test_coordinate_round_trips(model):
 
 
 @pytest.mark.parametrize("model", ["windkessel", "structured-tree"])
+def test_theta_bounds_map_back_onto_the_bounds_exactly(model):
+    """exp(log(1e8)) rounds past 1e8: a fit at k1's upper bound must still be simulated."""
+    space = parameter_space(model)
+    assert np.exp(np.log(1e8)) > 1e8  # the rounding the mapping repairs
+    lower, upper = space.from_theta(space.theta_bounds.T)
+    assert np.array_equal(lower, space.lower) and np.array_equal(upper, space.upper)
+    space.validate(space.as_dict(upper), check_bounds=True)
+    inside = space.from_theta(space.theta_bounds[:, 1] - 1e-6)
+    assert np.all(inside < space.upper)
+
+
+@pytest.mark.parametrize("model", ["windkessel", "structured-tree"])
 def test_latin_hypercube_sample(model):
     space = parameter_space(model)
     n = 40
