@@ -189,7 +189,8 @@ def report_markdown(record: dict, figures: list[str], comments: list[str]) -> st
     if check["consistent"]:
         lines += [f"The emulators' error at the estimate is within their error model (squared "
                   f"Mahalanobis norm per instant {check['mahalanobis_per_dof']:.2f}, p = "
-                  f"{check['p_value']:.2g}).", ""]
+                  f"{check['p_value']:.2g}). This checks the error's size, not whether it lies "
+                  "in the directions the data constrain, where it moves the intervals.", ""]
     else:
         lines += [f"**Warning: the emulators are biased at the estimate** beyond their error "
                   f"model (squared Mahalanobis norm per instant {check['mahalanobis_per_dof']:.2f} "
@@ -197,6 +198,14 @@ def report_markdown(record: dict, figures: list[str], comments: list[str]) -> st
                   "may be misplaced or too narrow, and a parameter called identifiable may not "
                   "be. Refine the emulators locally (more training runs near the estimate) "
                   "before relying on them.", ""]
+    if record["model"] == "structured-tree":
+        lines += ["**Structured tree**: its outputs change steeply with alpha and beta where the "
+                  "trees are deep (small rmin) and in steps where a branch gains or loses a "
+                  "generation, which smooth emulators average. In the coverage study (notebook "
+                  "06) its emulator-based intervals were off-centre at one of three truths "
+                  "although the emulators' error there was within their error model. Confirm an "
+                  "identifiable parameter with the simulator's own profile likelihood (notebook "
+                  "05) before relying on it.", ""]
     noise = record["errors"]["measurement"]
     if noise["kind"] == "study":
         lines += ["Weights: the study's (sigma^2 = each series' mean), which depend on the units: "

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import matplotlib.pyplot as plt
+import numpy as np
 
 from .simulator.result import SimulationResult
 
@@ -120,7 +121,6 @@ def plot_sobol_bars(results: dict, n_components: int = 3, title: str = ""):
     n_components : int
         Components shown (one panel each).
     """
-    import numpy as np
 
     first = np.stack([r.first[:n_components] for r in results.values()])  # (vessels, q, P)
     total = np.stack([r.total[:n_components] for r in results.values()])
@@ -190,7 +190,6 @@ def draw_pointwise_sobol(ax, result, title: str = "") -> list:
 def index_limits(results) -> tuple[float, float]:
     """y-limits showing every index of some results and the bounds 0 and 1, with a margin of
     5 % of the range (the published point-wise formula can leave [0, 1])."""
-    import numpy as np
 
     values = np.concatenate([np.ravel(r.first) for r in results] + [np.ravel(r.total) for r in results])
     low, high = min(0.0, float(np.nanmin(values))), max(1.0, float(np.nanmax(values)))
@@ -252,7 +251,6 @@ def format_parameter_axis(ax, space, index: int) -> None:
 
 
 def _natural(space, index: int, values):
-    import numpy as np
 
     return np.exp(values) if space.log_scaled[index] else values
 
@@ -260,7 +258,6 @@ def _natural(space, index: int, values):
 def _global_part(result, prof):
     """(G,) profile points of a refined design where the local emulators' weight is below 1
     (all False for designs without local emulators)."""
-    import numpy as np
 
     region = getattr(getattr(result.problem, "model", None), "region", None)
     if region is None:
@@ -291,7 +288,6 @@ def plot_profiles(results, space, title: str = "", truth=None, levels=None):
         {confidence level: threshold above the minimum [-LL units]} of further
         thresholds, drawn dotted (e.g. {0.999: 5.41}).
     """
-    import numpy as np
     from matplotlib.lines import Line2D
 
     from .identifiability import THRESHOLD
@@ -371,7 +367,6 @@ def plot_profile_predictions(result, design_model, data, index: int, space, t, o
     output : int
         Which block (series) of the design to draw.
     """
-    import numpy as np
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import LogNorm, Normalize
     from matplotlib.lines import Line2D
@@ -422,7 +417,6 @@ def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""
         {result key: {parameter index: Profile}} before refinement; drawn where they differ
         from ``emulator``'s.
     """
-    import numpy as np
 
     from .identifiability import THRESHOLD
 
@@ -523,4 +517,26 @@ def plot_coverage(summary: dict, names: Sequence[str], title: str = "", nominal:
     fig.suptitle(title or "coverage of the profile intervals (markers: truths; bars: "
                  "Clopper-Pearson bands)", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    return fig
+
+
+def plot_truth_slices(slices: Sequence[dict], level: float = 1.92):
+    """-LL of a truth's noise-free data along one parameter (the others at their true values),
+    emulators against simulator, one panel per slice of
+    :func:`~hemolib.identifiability.coverage_study.truth_slice`; each curve less its own
+    minimum, the truth marked, ``level`` (the 95 % level chi^2_1(0.95)/2) dashed."""
+    fig, axes = plt.subplots(1, len(slices), figsize=(3.6 * len(slices) + 0.6, 3.0), squeeze=False)
+    for ax, found in zip(axes[0], slices):
+        for key, style in (("simulator", dict(color="k", marker=".", lw=0.9)),
+                           ("emulator", dict(color="C0", lw=1.5))):
+            nll = np.asarray(found[key], dtype=float)
+            ax.plot(found["values"], nll - np.nanmin(nll), label=key, **style)
+        ax.axvline(found["truth"], color="C3", lw=0.8, label="truth")
+        ax.axhline(level, color="0.4", lw=0.8, ls="--")
+        ax.set_xlabel(found["parameter"])
+        ax.set_title(f"{found['design']}, test row {found['row']}, noise "
+                     f"{found['noise']:.0%}", fontsize=9)
+    axes[0, 0].set_ylabel("-LL - its minimum")
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
     return fig

@@ -180,23 +180,33 @@ class _Runs:
         return self._series[qoi]
 
 
-def test_a_refined_coverage_study_uses_the_local_emulators_in_its_error_aware_arm(tmp_path):
-    """Global emulators biased by 0.05 in a (the noise-free error-aware interval of a misses the
-    truth); one refinement around the noise-free fit, with a simulator that is the model
-    itself: the error-aware references and replicates use the blended local model and its
-    covariance, and cover the truth; the study's weights keep the global emulators."""
+def _biased_analytic():
+    """Emulators of the analytic model of test_refinement learned at a + 0.05 (biased by 0.05
+    in a), its validation runs, the truth as a one-row test set, and the model itself as the
+    simulator, counting the runs asked of it: (emulators, validation, test, simulate, calls)."""
     from hemolib.emulator import fit_emulator_set
-    from hemolib.identifiability.coverage_study import coverage_study
     from test_refinement import SPACE, TRUTH, simulate, series
 
     train = SPACE.sample(200, 1)
     emulators = fit_emulator_set(SPACE, train, series(np.clip(train + [0.05, 0.0], 0, 1)), 5, 3)
-    validation, test = _Runs(SPACE.sample(100, 2)), _Runs(TRUTH[None])
     calls = []
 
     def counted(params, outputs):
         calls.append(len(params))
         return simulate(params, outputs)
+
+    return emulators, _Runs(SPACE.sample(100, 2)), _Runs(TRUTH[None]), counted, calls
+
+
+def test_a_refined_coverage_study_uses_the_local_emulators_in_its_error_aware_arm(tmp_path):
+    """Global emulators biased by 0.05 in a (the noise-free error-aware interval of a misses the
+    truth); one refinement around the noise-free fit, with a simulator that is the model
+    itself: the error-aware references and replicates use the blended local model and its
+    covariance, and cover the truth; the study's weights keep the global emulators."""
+    from hemolib.identifiability.coverage_study import coverage_study
+    from test_refinement import TRUTH
+
+    emulators, validation, test, counted, calls = _biased_analytic()
 
     with cf.ThreadPoolExecutor(1) as here:  # no process pool to start: a fast test
         common = dict(designs=("P1+Q2",), noise_levels=(0.005, 0.01), subsets={"a": ()},
@@ -228,3 +238,25 @@ def test_a_refined_coverage_study_uses_the_local_emulators_in_its_error_aware_ar
         assert abs(stats["bias"]) < 0.01
         assert abs(before["error-aware"]["P1+Q2"]["a"][level]["0"]["a"]["bias"]) > 0.03
         assert set(summary["study"]["P1+Q2"]["a"][level]["0"]) == {"a", "b"}
+
+
+def test_a_truth_slice_puts_the_simulator_minimum_at_the_truth_and_the_biased_emulator_off_it():
+    """Emulators of the analytic model shifted by 0.05 in a: along a through the truth the
+    simulator's -LL is 0 at the truth and rises on both sides; the emulators' minimum lies
+    0.05 below it (they learned the model at a + 0.05), one grid step of 0.005 at most off."""
+    from hemolib.identifiability.coverage_study import truth_slice
+    from hemolib.plotting import plot_truth_slices
+    from test_refinement import TRUTH
+
+    emulators, validation, test, counted, calls = _biased_analytic()
+
+    found = truth_slice(emulators, validation, test, 0, "P1+Q2", "a", simulate=counted,
+                        noise=0.01, half_width=0.1, points=41)
+    assert calls == [41] and found["truth"] == TRUTH[0] and found["position"][20] == 0.0
+    values, simulator, emulator = found["values"], found["simulator"], found["emulator"]
+    np.testing.assert_allclose(values[20], TRUTH[0])
+    assert simulator[20] < 1e-20 and np.all(simulator[:20] > 0) and np.all(simulator[21:] > 0)
+    assert abs(values[np.argmin(emulator)] - (TRUTH[0] - 0.05)) <= 0.005 + 1e-12
+    assert emulator[20] - emulator.min() > THRESHOLD  # the truth lies beyond the emulators' level
+    figure = plot_truth_slices([found])
+    assert len(figure.axes) == 1

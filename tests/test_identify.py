@@ -217,6 +217,12 @@ def test_the_report_asks_for_values_and_names_the_study_weights():
     assert "are not used" not in page
     given = report_markdown(record | {"identifiable": ["Rp1"], "given": ["Rp1", "k2"]}, [], [])
     assert "Values given for Rp1 are not used: the data identify it." in given
+    assert "**Structured tree**" not in page
+    consistent = {"mahalanobis_per_dof": 1.0, "instants": 32, "p_value": 0.5, "consistent": True}
+    tree = report_markdown(record | {"model": "structured-tree", "emulator_check": consistent},
+                           [], [])
+    assert "**Structured tree**" in tree and "notebook 05" in tree
+    assert "not whether it lies in the directions the data constrain" in tree
 
 
 def test_a_setup_without_shipped_ensembles_simulates_them_into_the_cache(tmp_path, monkeypatch):

@@ -268,6 +268,14 @@ def test_coverage_study(results_dir):
                 for e in records:
                     assert e["simulated"] == refinement["runs"][model] >= e["runs"] > 0
                     assert e["kind"] in ("local", "global")
+    # the slices through a truth of a model with settings below nominal: the simulator
+    # reproduces the test set's noise-free data there (-LL 0), the emulators' minimum is theirs
+    for model, slices in found["slices"].items():
+        assert slices, model
+        for entry in slices:
+            assert entry["simulator_at_truth"] < 1e-12, (model, entry)
+            assert entry["emulator_at_truth"] >= 0 and entry["simulator_largest_jump"] >= 0
+            assert abs(entry["emulator_minimum_at"]) <= found["settings"]["slices"]["half_width"]
 
 
 def test_your_data(results_dir):
