@@ -441,11 +441,11 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     if held:
         (reduced,) = run_study(emulators, data.series, subsets={"reduced": tuple(held)},
                                fixed_at=held, **common)
-    theta = (reduced or full).fit.theta
-    estimate = space.as_dict(space.from_theta(theta))
+    natural = space.from_theta((reduced or full).fit.theta)
+    estimate = space.as_dict(natural)
     simulation = simulate(model, estimate, inflow=setup.samples, settings=setup.settings,
                           network=setup.network, bounds=space)
-    emulated = emulators.predict(space.from_theta(theta)[None], outputs)
+    emulated = emulators.predict(natural[None], outputs)
     instants = condensed_slice(simulation.t.size)  # the emulated series' instants
     residual = np.concatenate([simulation.midpoint(q)[instants] - emulated[q][0] for q in outputs])
     intervals = {"full": _intervals(full, space, levels, options)}

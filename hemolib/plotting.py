@@ -121,7 +121,6 @@ def plot_sobol_bars(results: dict, n_components: int = 3, title: str = ""):
     n_components : int
         Components shown (one panel each).
     """
-
     first = np.stack([r.first[:n_components] for r in results.values()])  # (vessels, q, P)
     total = np.stack([r.total[:n_components] for r in results.values()])
     names = next(iter(results.values())).names
@@ -190,7 +189,6 @@ def draw_pointwise_sobol(ax, result, title: str = "") -> list:
 def index_limits(results) -> tuple[float, float]:
     """y-limits showing every index of some results and the bounds 0 and 1, with a margin of
     5 % of the range (the published point-wise formula can leave [0, 1])."""
-
     values = np.concatenate([np.ravel(r.first) for r in results] + [np.ravel(r.total) for r in results])
     low, high = min(0.0, float(np.nanmin(values))), max(1.0, float(np.nanmax(values)))
     margin = 0.05 * (high - low)
@@ -251,14 +249,12 @@ def format_parameter_axis(ax, space, index: int) -> None:
 
 
 def _natural(space, index: int, values):
-
     return np.exp(values) if space.log_scaled[index] else values
 
 
 def _global_part(result, prof):
     """(G,) profile points of a refined design where the local emulators' weight is below 1
     (all False for designs without local emulators)."""
-
     region = getattr(getattr(result.problem, "model", None), "region", None)
     if region is None:
         return np.zeros(prof.grid.size, bool)
@@ -417,7 +413,6 @@ def plot_simulator_check(emulator: dict, simulator: dict, space, title: str = ""
         {result key: {parameter index: Profile}} before refinement; drawn where they differ
         from ``emulator``'s.
     """
-
     from .identifiability import THRESHOLD
 
     keys = list(simulator)
@@ -520,11 +515,13 @@ def plot_coverage(summary: dict, names: Sequence[str], title: str = "", nominal:
     return fig
 
 
-def plot_truth_slices(slices: Sequence[dict], level: float = 1.92):
+def plot_truth_slices(slices: Sequence[dict]):
     """-LL of a truth's noise-free data along one parameter (the others at their true values),
     emulators against simulator, one panel per slice of
     :func:`~hemolib.identifiability.coverage_study.truth_slice`; each curve less its own
-    minimum, the truth marked, ``level`` (the 95 % level chi^2_1(0.95)/2) dashed."""
+    minimum, the truth marked, the 95 % level dashed."""
+    from .identifiability import THRESHOLD
+
     fig, axes = plt.subplots(1, len(slices), figsize=(3.6 * len(slices) + 0.6, 3.0), squeeze=False)
     for ax, found in zip(axes[0], slices):
         for key, style in (("simulator", dict(color="k", marker=".", lw=0.9)),
@@ -532,7 +529,7 @@ def plot_truth_slices(slices: Sequence[dict], level: float = 1.92):
             nll = np.asarray(found[key], dtype=float)
             ax.plot(found["values"], nll - np.nanmin(nll), label=key, **style)
         ax.axvline(found["truth"], color="C3", lw=0.8, label="truth")
-        ax.axhline(level, color="0.4", lw=0.8, ls="--")
+        ax.axhline(THRESHOLD, color="0.4", lw=0.8, ls="--")
         ax.set_xlabel(found["parameter"])
         ax.set_title(f"{found['design']}, test row {found['row']}, noise "
                      f"{found['noise']:.0%}", fontsize=9)

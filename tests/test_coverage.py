@@ -260,3 +260,6 @@ def test_a_truth_slice_puts_the_simulator_minimum_at_the_truth_and_the_biased_em
     assert emulator[20] - emulator.min() > THRESHOLD  # the truth lies beyond the emulators' level
     figure = plot_truth_slices([found])
     assert len(figure.axes) == 1
+    with pytest.raises(IdentifiabilityError, match="odd number of points"):
+        truth_slice(emulators, validation, test, 0, "P1+Q2", "a", simulate=counted, points=40)
+    assert calls == [41]  # refused before simulating

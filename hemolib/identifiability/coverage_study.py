@@ -194,6 +194,18 @@ class CoverageStudy:
                 for c in self.cells if c.weighting == weighting}
 
 
+def noise_free_data(test, row: int, design: str) -> dict:
+    """{qoi: (T,) float series} of test row ``row`` for ``design``: a truth's noise-free data."""
+    return {q: np.asarray(s, dtype=float)
+            for q, s in test_data(test, row, design_outputs(design)).items()}
+
+
+def relative_noise(clean: dict, level: float) -> MeasurementNoise:
+    """The measurement noise of a coverage study: sd ``level`` x each series' maximum |y| of
+    the noise-free data ``clean``, as absolute standard deviations."""
+    return generating_noise(MeasurementNoise("relative", level), clean)
+
+
 def refine_once(emulators: EmulatorSet, references: dict, rows: Sequence[int], designs: Sequence[str],
                 subsets: dict, *, runs: int, degree: int = 2, margin: float = REFINE_MARGIN,
                 pad: float = 0.05, seed: int = 0, simulate=None) -> dict:
@@ -343,16 +355,11 @@ def coverage_study(emulators: EmulatorSet, validation, test, rows: Sequence[int]
     store = Path(store)
     local: dict = {}
 
-    def clean_of(design, row):
-        outputs = design_outputs(design)
-        return {q: np.asarray(s, dtype=float)
-                for q, s in test_data(test, row, outputs).items()}
-
     def problem(design, row, subset, whitening=None, refined=False):
         item = local.get((design, row)) if refined else None
         model = (EmulatedDesign(emulators, design_outputs(design)) if item is None
                  else item.design(emulators))
-        clean = clean_of(design, row)
+        clean = noise_free_data(test, row, design)
         blocks = [clean[q] for q in model.outputs]
         truth = space.to_theta(test.params[row])
         free = np.setdiff1d(np.arange(space.dim), [space.index(n) for n in subsets[subset]])
@@ -360,15 +367,14 @@ def coverage_study(emulators: EmulatorSet, validation, test, rows: Sequence[int]
                             whitening=whitening).with_free(free, truth)
 
     def error_model(design, row, level, refined=False):
-        clean = clean_of(design, row)
-        noise = generating_noise(MeasurementNoise("relative", level), clean)
+        noise = relative_noise(noise_free_data(test, row, design), level)
         item = local.get((design, row)) if refined else None
         if item is not None:
             return item.errors(noise)
         return ErrorModel(noise, (emulator_errors[designs.index(design)],))
 
     def error_whitening(design, row, level, refined=False):
-        clean = clean_of(design, row)
+        clean = noise_free_data(test, row, design)
         return error_model(design, row, level, refined).whitening(
             design_outputs(design), list(clean.values()))
 
@@ -386,7 +392,7 @@ def coverage_study(emulators: EmulatorSet, validation, test, rows: Sequence[int]
                                  runs=refine_runs, degree=refine_degree, margin=refine_margin,
                                  pad=refine_pad, seed=seed, simulate=simulate))
         for (d, row), item in local.items():
-            clean = clean_of(d, row)
+            clean = noise_free_data(test, row, d)
             blocks = [clean[q] for q in item.outputs]
             refinement.append({
                 "design": d, "row": int(row), "simulated": int(refine_runs),
@@ -412,11 +418,11 @@ def coverage_study(emulators: EmulatorSet, validation, test, rows: Sequence[int]
     cells, tasks = [], []
     for (w, d, s, row) in settings:
         refined = refined_of[w, d, s, row]
-        clean = clean_of(d, row)
+        clean = noise_free_data(test, row, d)
         for k, level in enumerate(noise_levels):
             index = designs.index(d)
             whitening = error_whitening(d, row, level, refined) if w == "error-aware" else None
-            noise = generating_noise(MeasurementNoise("relative", level), clean)
+            noise = relative_noise(clean, level)
             seeds = [(seed, row, index, k, r) for r in range(replicates)]
             cells.append(Cell(w, d, s, float(level), int(row), space.to_theta(test.params[row]),
                               references[w, d, s, row], [], "refined" if refined else "global"))
@@ -465,7 +471,7 @@ def truth_slice(emulators: EmulatorSet, validation, test, row: int, design: str,
         The slice spans the truth +- ``half_width`` x the parameter's theta' range
         (clipped to its bounds).
     points : int
-        Points of the slice.
+        Points of the slice, odd: the middle one is the truth.
 
     Returns
     -------
@@ -475,14 +481,16 @@ def truth_slice(emulators: EmulatorSet, validation, test, row: int, design: str,
         ``truth`` (natural units) and ``emulator``, ``simulator``: (points,) -LL
         (NaN where a simulation failed).
     """
+    if points < 1 or points % 2 == 0:
+        raise IdentifiabilityError(f"a slice needs an odd number of points (the middle one the "
+                                   f"truth), got {points}")
     space = emulators.space
     outputs = design_outputs(design)
-    clean = {q: np.asarray(s, dtype=float) for q, s in test_data(test, row, outputs).items()}
+    clean = noise_free_data(test, row, design)
     blocks = [clean[q] for q in outputs]
     samples = None if n_validation is None else slice(0, n_validation)
-    errors = ErrorModel(generating_noise(MeasurementNoise("relative", noise), clean),
-                        design_errors(emulators, validation, [design], samples=samples).emulator)
-    whitening = errors.whitening(outputs, blocks)
+    whitening = ErrorModel(relative_noise(clean, noise), design_errors(
+        emulators, validation, [design], samples=samples).emulator).whitening(outputs, blocks)
     truth = space.to_theta(test.params[row])
     index = space.index(parameter)
     lower, upper = space.theta_bounds[index]
