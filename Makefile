@@ -47,6 +47,8 @@ data: $(STAMP)
 	$(PY) -m hemolib ensemble --model structured-tree --n 100 --seed 4 --out data/structured-tree/test.npz
 	$(PY) -m hemolib ensemble --model windkessel --n 600 --seed 5 --out data/windkessel/validation.npz
 	$(PY) -m hemolib ensemble --model structured-tree --n 600 --seed 6 --out data/structured-tree/validation.npz
+	$(PY) -m hemolib ensemble --model windkessel --n 5000 --seed 7 --out data/windkessel/supplement.npz
+	$(PY) -m hemolib ensemble --model structured-tree --n 5000 --seed 8 --out data/structured-tree/supplement.npz
 	$(PY) -c "from hemolib.example import write_example; write_example('data/example')"
 
 clean:

@@ -116,6 +116,35 @@ class Dataset:
         return Dataset(self.model, param_names=self.param_names, t=self.t,
                        manifest=dict(self.manifest), **arrays)
 
+    def join(self, *others: "Dataset", names: tuple[str, ...] | None = None) -> "Dataset":
+        """This set's samples followed by those of ``others`` (one training set of several
+        ensembles of one setup).
+
+        The manifest is this set's, with ``joined``: the sha256 and size of each
+        set joined to it. ``names`` (one per other set) label them in errors.
+
+        Raises
+        ------
+        DatasetError
+            If a set is of another model, parameters, output instants or setup
+            (:func:`check_same_setup`).
+        """
+        joined = []
+        for k, other in enumerate(others):
+            name = names[k] if names else f"joined set {k + 1}"
+            if (other.model, other.param_names) != (self.model, self.param_names) or not np.array_equal(
+                    other.t, self.t):
+                raise DatasetError(f"{name} ({other.model}, parameters {', '.join(other.param_names)}) "
+                                   f"cannot join a {self.model} set of parameters "
+                                   f"{', '.join(self.param_names)} and the same output instants")
+            check_same_setup({"model": self.model} | self.manifest,
+                             {"model": other.model} | other.manifest, ("the training set", name))
+            joined.append({"sha256": other.manifest.get("sha256"), "n_samples": len(other)})
+        arrays = {f: np.concatenate([getattr(d, f) for d in (self, *others)]) for f in SAMPLE_FIELDS}
+        manifest = dict(self.manifest) | {"joined": self.manifest.get("joined", []) + joined}
+        return Dataset(self.model, param_names=self.param_names, t=self.t, manifest=manifest,
+                       **arrays)
+
     def save(self, path: str | os.PathLike) -> Path:
         """Write ``path`` (npz) and its manifest (``.json`` beside it), both atomically."""
         path = Path(path)

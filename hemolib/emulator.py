@@ -406,19 +406,30 @@ def fit_emulator_set(space: ParameterSpace, params: np.ndarray, series: Mapping[
 
 def emulator_config(train_path, outputs: Sequence[str] = DEFAULT_OUTPUTS,
                     training_filter: str | None = "default", n_components: int = 5,
-                    degree: int = 5, n_train: int | None = None) -> dict:
+                    degree: int = 5, n_train: int | None = None, supplements: Sequence = ()
+                    ) -> dict:
     """A JSON-serialisable description of emulators fitted to (the first ``n_train`` samples
-    of) a training set, from which :func:`emulators_from_config` fits them again."""
+    of) a training set, from which :func:`emulators_from_config` fits them again.
+
+    ``supplements`` are paths of further ensembles of the same setup, joined after the
+    training set's samples (:meth:`~hemolib.datasets.Dataset.join`) before the first
+    ``n_train`` are taken.
+    """
+    path = Path(train_path).resolve()
+    more = [{"path": str(Path(p).resolve()), "sha256": _recorded_sha256(p)} for p in supplements]
+    return {"train": str(path), "train_sha256": _recorded_sha256(path), "supplements": more,
+            "n_train": n_train, "outputs": list(outputs), "training_filter": training_filter,
+            "n_components": n_components, "degree": degree}
+
+
+def _recorded_sha256(path) -> str:
+    """The sha256 a data set's manifest records."""
     from .datasets import manifest_path
 
-    path = Path(train_path).resolve()
     try:
-        digest = json.loads(manifest_path(path).read_text())["sha256"]
+        return json.loads(manifest_path(Path(path)).read_text())["sha256"]
     except (OSError, ValueError, KeyError) as exc:
         raise DatasetError(f"cannot read the manifest of {str(path)!r}: {exc}") from exc
-    return {"train": str(path), "train_sha256": digest, "n_train": n_train,
-            "outputs": list(outputs), "training_filter": training_filter,
-            "n_components": n_components, "degree": degree}
 
 
 def emulators_from_config(config: dict, train_path=None) -> EmulatorSet:
@@ -429,14 +440,26 @@ def emulators_from_config(config: dict, train_path=None) -> EmulatorSet:
     config : dict
         From :func:`emulator_config`.
     train_path : path, optional
-        The training set, if it moved since (its checksum must still match).
+        The training set, if it moved since (its checksum must still match;
+        supplements are looked for beside it, under their own file names).
     """
     from .datasets import load_dataset
 
-    train = load_dataset(train_path or config["train"])
-    if train.manifest.get("sha256") != config["train_sha256"]:
-        raise DatasetError(f"the training set {str(train_path or config['train'])!r} is not the "
-                           "one these emulators were fitted to (its sha256 differs)")
+    def checked(path, digest, what):
+        found = load_dataset(path)
+        if found.manifest.get("sha256") != digest:
+            raise DatasetError(f"the {what} {str(path)!r} is not the one these emulators were "
+                               "fitted to (its sha256 differs)")
+        return found
+
+    train = checked(train_path or config["train"], config["train_sha256"], "training set")
+    supplements = config.get("supplements", [])
+    paths = [Path(item["path"]) if train_path is None
+             else Path(train_path).parent / Path(item["path"]).name for item in supplements]
+    more = [checked(p, item["sha256"], "supplementary training set")
+            for p, item in zip(paths, supplements)]
+    if more:
+        train = train.join(*more, names=tuple(str(p) for p in paths))
     if config["n_train"] is not None:
         train = train.subset(np.arange(min(config["n_train"], len(train))))
     return fit_emulators(train, config["outputs"], config["training_filter"],

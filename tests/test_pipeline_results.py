@@ -164,8 +164,14 @@ def check_row(row: dict, names) -> None:
 def test_profile_summaries(results_dir, model):
     found = summary(results_dir, PROFILES[model])
     names = parameter_space(model).names
-    for part in ("datasets", "calibration", "config", "refinement", *ROW_LISTS):
+    for part in ("datasets", "calibration", "config", "study_config", "refinement", *ROW_LISTS):
         assert part in found, part
+    # the error-aware analysis' emulators join the supplement; the study's setting's do not
+    supplement = f"{model}/supplement.npz"
+    assert [Path(s["path"]).as_posix()[-len(supplement):] for s in found["config"]["supplements"]] == [supplement]
+    assert found["study_config"]["supplements"] == []
+    assert {k: v for k, v in found["config"].items() if k != "supplements"} == {
+        k: v for k, v in found["study_config"].items() if k != "supplements"}
     keys = {}
     for part in ROW_LISTS:
         rows = found[part]

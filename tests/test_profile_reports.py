@@ -12,7 +12,7 @@ import pytest
 from hemolib import parameter_space
 from hemolib.cli import main
 from hemolib.datasets import Dataset
-from hemolib.emulator import emulator_config, emulators_from_config
+from hemolib.emulator import emulator_config, emulators_from_config, fit_emulator_set
 from hemolib.errors import DatasetError
 from hemolib.identifiability import (ProfileOptions, check_studies, load_studies, read_meta,
                                      run_study, save_studies, study_window, summary_rows)
@@ -60,6 +60,43 @@ def test_config_rebuilds_the_same_emulators(saved, tmp_path):
     other = synthetic_dataset(seed=1).save(tmp_path / "other.npz")
     with pytest.raises(DatasetError, match="not the one these emulators were fitted to"):
         emulators_from_config(config, other)
+
+
+def test_supplements_join_the_training_set(tmp_path):
+    train = synthetic_dataset(200, seed=0)
+    more = synthetic_dataset(150, seed=5)
+    train_path, more_path = train.save(tmp_path / "train.npz"), more.save(tmp_path / "more.npz")
+    config = emulator_config(train_path, degree=2, supplements=[more_path])
+    assert config["supplements"] == [{"path": str(more_path.resolve()),
+                                      "sha256": json.loads(more_path.with_suffix(".json").read_text())["sha256"]}]
+    joined = emulators_from_config(config)
+    assert joined.n_train == 350
+    # the same as fitting the stacked samples directly
+    direct = fit_emulator_set(train.space, np.vstack([train.params, more.params]),
+                              {q: np.vstack([train.series(q), more.series(q)]) for q in joined}, 5, 2)
+    for q in joined:
+        np.testing.assert_allclose(joined[q].coefficients_, direct[q].coefficients_, rtol=1e-10, atol=1e-12)
+    # n_train takes the first samples of the joined set: the training set's
+    first = emulators_from_config(emulator_config(train_path, degree=2, n_train=120,
+                                                  supplements=[more_path]))
+    alone = emulators_from_config(emulator_config(train_path, degree=2, n_train=120))
+    np.testing.assert_array_equal(first["P1"].coefficients_, alone["P1"].coefficients_)
+    # a supplement replaced after the fit is refused, as the training set is
+    synthetic_dataset(150, seed=6).save(more_path)
+    with pytest.raises(DatasetError, match="supplementary training set .* not the one"):
+        emulators_from_config(config)
+
+
+def test_join_refuses_another_model_or_setup():
+    train = synthetic_dataset(50)
+    other = dataclasses.replace(synthetic_dataset(50, seed=1), manifest={"period": 0.8})
+    with pytest.raises(DatasetError, match="period"):
+        dataclasses.replace(train, manifest={"period": 0.9}).join(other, names=("more.npz",))
+    tree = dataclasses.replace(train, model="structured-tree")
+    with pytest.raises(DatasetError, match="cannot join"):
+        train.join(tree)
+    joined = train.join(synthetic_dataset(30, seed=2))
+    assert len(joined) == 80 and joined.manifest["joined"] == [{"sha256": None, "n_samples": 30}]
 
 
 def test_check_studies_finds_no_improvement_on_repaired_profiles(saved):

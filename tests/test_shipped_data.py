@@ -22,6 +22,8 @@ SHIPPED = {("windkessel", "train"): ("windkessel", 2500, 1),
            ("structured-tree", "test"): ("structured-tree", 100, 4),
            ("windkessel", "validation"): ("windkessel", 600, 5),
            ("structured-tree", "validation"): ("structured-tree", 600, 6),
+           ("windkessel", "supplement"): ("windkessel", 5000, 7),
+           ("structured-tree", "supplement"): ("structured-tree", 5000, 8),
            ("example", "train"): ("windkessel", 2500, 11),
            ("example", "validation"): ("windkessel", 600, 12)}
 """{(folder, split): (model, samples, seed)}; the example's inflow is its ``inflow.csv``."""
