@@ -261,6 +261,9 @@ def test_coverage_study(results_dir):
                                 assert finite(s["bias"]), where
                                 m += weighting == "error-aware" and s["identifiable_fraction"] >= 0.5
     assert found["m"] == m
+    for model, config in found["settings"]["configs"].items():  # those of 03/04's main result
+        supplement = f"{model}/supplement.npz"
+        assert [Path(s["path"]).as_posix()[-len(supplement):] for s in config["supplements"]] == [supplement]
     # which emulators each truth and design used: refined (with its record) or global
     refinement = found["settings"]["refinement"]
     for model in found["settings"]["configs"]:
