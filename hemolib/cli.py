@@ -322,7 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="improvement of -LL that counts (default 0.01)")
     check.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     check.add_argument("--train", metavar="FILE.npz",
-                       help="training set of the emulators, if it moved since the profiles were saved")
+                       help="training set of the emulators, if it moved since the profiles were saved "
+                            "(their supplements are looked for beside it)")
     check.add_argument("--quiet", action="store_true", help="no progress bar")
     check.set_defaults(func=cmd_check_profiles)
 

@@ -129,14 +129,19 @@ class Dataset:
             If a set is of another model, parameters, output instants or setup
             (:func:`check_same_setup`).
         """
+        if names is None:
+            names = tuple(f"joined set {k + 1}" for k in range(len(others)))
+        if len(names) != len(others):
+            raise DatasetError(f"{len(names)} names for {len(others)} joined sets")
         joined = []
-        for k, other in enumerate(others):
-            name = names[k] if names else f"joined set {k + 1}"
+        for name, other in zip(names, others):
             if (other.model, other.param_names) != (self.model, self.param_names) or not np.array_equal(
                     other.t, self.t):
-                raise DatasetError(f"{name} ({other.model}, parameters {', '.join(other.param_names)}) "
-                                   f"cannot join a {self.model} set of parameters "
-                                   f"{', '.join(self.param_names)} and the same output instants")
+                raise DatasetError(
+                    f"{name} ({other.model}: {', '.join(other.param_names)}; {other.t.size} output "
+                    f"instants) cannot join the training set ({self.model}: "
+                    f"{', '.join(self.param_names)}; {self.t.size} instants): join ensembles of one "
+                    "model, parameters and output instants")
             check_same_setup({"model": self.model} | self.manifest,
                              {"model": other.model} | other.manifest, ("the training set", name))
             joined.append({"sha256": other.manifest.get("sha256"), "n_samples": len(other)})

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -81,6 +82,14 @@ def test_supplements_join_the_training_set(tmp_path):
                                                   supplements=[more_path]))
     alone = emulators_from_config(emulator_config(train_path, degree=2, n_train=120))
     np.testing.assert_array_equal(first["P1"].coefficients_, alone["P1"].coefficients_)
+    # moved together: the supplements are looked for beside the training set
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for path in (train_path, more_path):
+        for f in (path, path.with_suffix(".json")):
+            shutil.copy(f, moved / f.name)
+    again = emulators_from_config(config, moved / "train.npz")
+    np.testing.assert_array_equal(again["P1"].coefficients_, joined["P1"].coefficients_)
     # a supplement replaced after the fit is refused, as the training set is
     synthetic_dataset(150, seed=6).save(more_path)
     with pytest.raises(DatasetError, match="supplementary training set .* not the one"):
@@ -95,6 +104,8 @@ def test_join_refuses_another_model_or_setup():
     tree = dataclasses.replace(train, model="structured-tree")
     with pytest.raises(DatasetError, match="cannot join"):
         train.join(tree)
+    with pytest.raises(DatasetError, match="1 names for 2 joined sets"):
+        train.join(train, train, names=("more.npz",))
     joined = train.join(synthetic_dataset(30, seed=2))
     assert len(joined) == 80 and joined.manifest["joined"] == [{"sha256": None, "n_samples": 30}]
 
