@@ -160,6 +160,11 @@ def check_row(row: dict, names) -> None:
     assert row["local"] is None or set(row["local"]) == {"junction", "interval_local"}, where
 
 
+def joined_supplements(config: dict) -> list[str]:
+    """"<model folder>/<file>" of each supplement an emulator config joins."""
+    return ["/".join(Path(item["path"]).parts[-2:]) for item in config["supplements"]]
+
+
 @pytest.mark.parametrize("model", MODELS)
 def test_profile_summaries(results_dir, model):
     found = summary(results_dir, PROFILES[model])
@@ -167,8 +172,7 @@ def test_profile_summaries(results_dir, model):
     for part in ("datasets", "calibration", "config", "study_config", "refinement", *ROW_LISTS):
         assert part in found, part
     # the error-aware analysis' emulators join the supplement; the study's setting's do not
-    supplement = f"{model}/supplement.npz"
-    assert [Path(s["path"]).as_posix()[-len(supplement):] for s in found["config"]["supplements"]] == [supplement]
+    assert joined_supplements(found["config"]) == [f"{model}/supplement.npz"]
     assert found["study_config"]["supplements"] == []
     assert {k: v for k, v in found["config"].items() if k != "supplements"} == {
         k: v for k, v in found["study_config"].items() if k != "supplements"}
@@ -262,8 +266,7 @@ def test_coverage_study(results_dir):
                                 m += weighting == "error-aware" and s["identifiable_fraction"] >= 0.5
     assert found["m"] == m
     for model, config in found["settings"]["configs"].items():  # those of 03/04's main result
-        supplement = f"{model}/supplement.npz"
-        assert [Path(s["path"]).as_posix()[-len(supplement):] for s in config["supplements"]] == [supplement]
+        assert joined_supplements(config) == [f"{model}/supplement.npz"]
     # which emulators each truth and design used: refined (with its record) or global
     refinement = found["settings"]["refinement"]
     for model in found["settings"]["configs"]:
