@@ -283,12 +283,20 @@ def plot_profiles(results, space, title: str = "", truth=None, levels=None):
     levels : mapping, optional
         {confidence level: threshold above the minimum [-LL units]} of further
         thresholds, drawn dotted (e.g. {0.999: 5.41}).
+
+    Raises
+    ------
+    ValueError
+        If the results hold no profile (every parameter fixed): there is nothing to draw.
     """
     from matplotlib.lines import Line2D
 
     from .identifiability import THRESHOLD
 
     indices = sorted({i for r in results for i in r.profiles})
+    if not indices:
+        raise ValueError(f"no profile to draw{f' for {title}' if title else ''}: every "
+                         "parameter of these results is fixed")
     cols = min(len(indices), 5)
     rows = -(-len(indices) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False)

@@ -9,7 +9,7 @@ import pytest
 from hemolib import parameter_space
 from hemolib.identifiability import CLASSES, THRESHOLD, Fit, Interval, Profile, StudyResult
 from hemolib.plotting import (parameter_label, plot_coverage, plot_pointwise_sobol,
-                              plot_profile_predictions, plot_simulator_check)
+                              plot_profile_predictions, plot_profiles, plot_simulator_check)
 from hemolib.sensitivity import SobolResult
 
 T = np.linspace(0, 0.9, 32, endpoint=False)  # one period [s]
@@ -143,3 +143,15 @@ def test_coverage_figure_has_a_panel_per_design_and_noise_and_says_what_its_mark
     low, high = axes[0].get_ylim()
     assert low <= 0.0 and high >= 1.0 and axes[0].get_ylabel() == "coverage"
     plt.close(fig)
+
+
+def test_profiles_of_results_without_a_profile_are_refused_clearly():
+    """Every parameter held (the reduced step of data that identify nothing): nothing to draw."""
+    space = parameter_space("windkessel")
+    fit = Fit(np.zeros(space.dim), 0.0, True, 1, np.empty((0, space.dim + 1)), 1)
+    held = StudyResult("Q2+Q3", "reduced", tuple(range(space.dim)), fit, {})
+    with pytest.raises(ValueError, match="no profile to draw for Q2\\+Q3, calibrated: every "
+                                         "parameter of these results is fixed"):
+        plot_profiles([held], space, "Q2+Q3, calibrated")
+    with pytest.raises(ValueError, match="^no profile to draw: every"):
+        plot_profiles([], space)
