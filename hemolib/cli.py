@@ -213,18 +213,23 @@ def cmd_identify(args: argparse.Namespace) -> int:
     page = write_report(result, args.out)
     print(f"identifiable from {result.design} (every parameter free): "
           f"{', '.join(result.identifiable) or 'none'}")
-    if result.reduced is not None:
+    if result.outcome == "none identifiable":
+        print("nothing to calibrate: the report says which measurements could help")
+    elif result.outcome == "calibrated":
         held = ", ".join(f"{k} = {v:.4g}" for k, v in result.held.items())
         print(f"calibrated with {held} held ({result.held_source}):")
         for name, ends in result.intervals["reduced"].items():
             print(f"  {name} = {result.estimate[name]:.4g}  {100 * result.levels[0]:g} % interval "
                   f"{interval_text(ends[result.levels[0]])}")
-    elif result.needs_values:
+    elif result.outcome == "values needed":
         print(f"not calibrated: give --fix values for {', '.join(result.needs_values)}")
-    if not result.emulator_check["consistent"]:
+    failure, check = result.simulation_error, result.emulator_check
+    if failure is not None:
+        print(f"warning: the PDE failed at the estimate ({failure['type']}: {failure['message']}); "
+              "no fit or emulator check there, see the report")
+    elif not check["consistent"]:
         print("warning: the emulators are biased at the estimate beyond their error model "
-              f"(Mahalanobis^2 per instant {result.emulator_check['mahalanobis_per_dof']:.2f}); "
-              "see the report")
+              f"(Mahalanobis^2 per instant {check['mahalanobis_per_dof']:.2f}); see the report")
     print(f"report: {page}")
     return 0
 

@@ -23,6 +23,11 @@ one call:
    there?** The PDE is simulated at the estimate and compared with the
    measured samples at their own instants, and with the emulators: an
    emulator error beyond its own error model is flagged (:func:`emulator_check`).
+   A simulation that fails there (a :class:`~hemolib.errors.HemolibError`) is
+   recorded in the result, not raised: the answers of 1 and 2 rest on the
+   emulators alone.
+
+:attr:`Identification.outcome` names what was found (:data:`OUTCOMES`).
 
 :func:`hemolib.identification_report.write_report` writes the result as files a
 person opens (``summary.json``, a parameter table, figures, ``report.md``).
@@ -40,7 +45,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from .datasets import load_dataset
-from .errors import IdentifiabilityError, MeasurementError, ParameterError
+from .errors import HemolibError, IdentifiabilityError, MeasurementError, ParameterError
 from .measurements import Measurements, analysis_instants, check_period, read_measurements
 from .network import Network
 from .parameters import ParameterSpace, check_model, parameter_space
@@ -53,6 +58,14 @@ STUDY_LEVELS = (0.95, 0.999)
 
 FULL_FIT = "full-fit"
 """``fixed=FULL_FIT`` holds the non-identifiable parameters at the full fit's values (the study)."""
+
+OUTCOMES = {
+    "none identifiable": "no parameter is identifiable: nothing can be calibrated",
+    "all identifiable": "every parameter is identifiable: nothing needs holding",
+    "calibrated": "the non-identifiable parameters held, the identifiable ones calibrated",
+    "values needed": "the identifiable parameters not calibrated: values for the others missing",
+}
+"""{outcome: meaning} of an analysis (:attr:`Identification.outcome`)."""
 
 
 def level_delta(level: float) -> float:
@@ -96,18 +109,23 @@ class Identification:
         {"full" | "reduced": {name: {level: (lower, upper) natural units, None where open}}}.
     estimate : dict
         {name: natural value}: the reduced fit (held values included), else the full fit.
-    simulation : SimulationResult
-        The PDE at the estimate.
-    fit_quality : dict
+    simulation : SimulationResult or None
+        The PDE at the estimate; None when it failed (``simulation_error``).
+    fit_quality : dict or None
         {qoi: {"rms", "sd", "ratio"}}: RMS of measured minus simulated samples at
         the measurement instants [hemolib units], the noise sd (None for the
-        study's weights) and their ratio (about 1 when the fit explains the data).
-    emulator_check : dict
-        The emulators against the PDE at the estimate (:func:`emulator_check`).
+        study's weights) and their ratio (about 1 when the fit explains the data);
+        None when the simulation failed.
+    emulator_check : dict or None
+        The emulators against the PDE at the estimate (:func:`emulator_check`);
+        None when the simulation failed.
     errors : dict
         The error model (:meth:`~hemolib.identifiability.ErrorModel.describe`).
     setup : dict
         Inflow, period, network, bounds and the ensembles used (paths, sha256).
+    simulation_error : dict or None
+        {"type", "message"} of the error the PDE raised at the estimate (e.g. a
+        StabilityError), None when it succeeded.
     """
 
     model: str
@@ -123,11 +141,12 @@ class Identification:
     given: tuple[str, ...]
     intervals: dict
     estimate: dict[str, float]
-    simulation: SimulationResult
-    fit_quality: dict
-    emulator_check: dict
+    simulation: SimulationResult | None
+    fit_quality: dict | None
+    emulator_check: dict | None
     errors: dict
     setup: dict = field(default_factory=dict)
+    simulation_error: dict | None = None
 
     def classes(self, step: str = "full") -> dict[str, str]:
         """{parameter: identifiability class} of the ``"full"`` or ``"reduced"`` step."""
@@ -140,6 +159,15 @@ class Identification:
     def identifiable(self) -> tuple[str, ...]:
         """Parameters identifiable with every parameter free."""
         return tuple(n for n, c in self.classes().items() if c == "identifiable")
+
+    @property
+    def outcome(self) -> str:
+        """What the analysis found, a key of :data:`OUTCOMES`."""
+        if not self.identifiable:
+            return "none identifiable"
+        if len(self.identifiable) == self.space.dim:
+            return "all identifiable"
+        return "calibrated" if self.reduced is not None else "values needed"
 
 
 @dataclass(frozen=True)
@@ -254,7 +282,9 @@ def held_values(fixed, non_identifiable: Sequence[str], full_theta: np.ndarray,
     ``fixed`` is None (nothing held: every non-identifiable parameter needs a
     value), :data:`FULL_FIT` (the full fit's values) or {name: natural value}
     of which the non-identifiable parameters are held (values for identifiable
-    ones are not used).
+    ones are not used). When no parameter is identifiable there is nothing to
+    calibrate, so no value is needed; values given for all are still held (the
+    PDE is then checked at them).
 
     Raises
     ------
@@ -266,19 +296,19 @@ def held_values(fixed, non_identifiable: Sequence[str], full_theta: np.ndarray,
             fixed is None or isinstance(fixed, (str, Mapping))):
         raise ParameterError(f"fixed must be None, {FULL_FIT!r} or {{parameter: value}}, got "
                              f"{fixed!r}")
+    given = {}
     if isinstance(fixed, Mapping):
         values = space.validate({**space.as_dict(space.from_theta(full_theta)), **fixed})
         given = {name: float(values[space.index(name)]) for name in fixed}
     if not non_identifiable:
         return {}, None, ()
-    if fixed is None:
-        return {}, None, tuple(non_identifiable)
     if fixed == FULL_FIT:
         natural = space.from_theta(full_theta)
         return {n: float(natural[space.index(n)]) for n in non_identifiable}, "full fit", ()
     missing = tuple(n for n in non_identifiable if n not in given)
     if missing:
-        return {}, None, missing
+        nothing_to_calibrate = len(non_identifiable) == space.dim
+        return {}, None, () if nothing_to_calibrate else missing
     return {n: given[n] for n in non_identifiable}, "given", ()
 
 
@@ -322,6 +352,43 @@ def emulator_check(residual: np.ndarray, covariance: np.ndarray) -> dict:
     p_value = float(chi2.sf(norm * residual.size, residual.size))
     return {"mahalanobis_per_dof": norm, "instants": int(residual.size), "p_value": p_value,
             "consistent": p_value >= EMULATOR_CHECK_LEVEL}
+
+
+def check_at_estimate(setup: Setup, estimate: Mapping[str, float], data: Measurements, emulators,
+                      covariance: np.ndarray) -> tuple:
+    """The PDE at the estimate against the measurements and the emulators.
+
+    Parameters
+    ----------
+    setup : Setup
+        Inflow, settings, network and bounds of the simulation.
+    estimate : mapping
+        {name: value} in natural units.
+    data : Measurements
+        The measured quantities (the emulators' outputs).
+    emulators : EmulatorSet
+        Emulators of those quantities.
+    covariance : numpy.ndarray
+        The emulators' error covariance over the design's instants.
+
+    Returns
+    -------
+    tuple
+        (simulation, :func:`fit_quality`, :func:`emulator_check`, None); when the
+        simulation raises a :class:`~hemolib.errors.HemolibError` (it became
+        unstable or did not converge there): (None, None, None, {"type", "message"}).
+    """
+    try:
+        simulation = simulate(setup.model, dict(estimate), inflow=setup.samples,
+                              settings=setup.settings, network=setup.network, bounds=setup.space)
+    except HemolibError as exc:
+        return None, None, None, {"type": type(exc).__name__, "message": str(exc)}
+    outputs = tuple(data.series)
+    natural = np.array([estimate[name] for name in setup.space.names])
+    emulated = emulators.predict(natural[None], outputs)
+    instants = condensed_slice(simulation.t.size)  # the emulated series' instants
+    residual = np.concatenate([simulation.midpoint(q)[instants] - emulated[q][0] for q in outputs])
+    return simulation, fit_quality(data, simulation), emulator_check(residual, covariance), None
 
 
 def _intervals(result, space: ParameterSpace, levels: Sequence[float], options) -> dict:
@@ -403,6 +470,8 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     Returns
     -------
     Identification
+        Its ``outcome`` names what was found; a PDE that fails at the estimate
+        is recorded in ``simulation_error``, not raised.
 
     Raises
     ------
@@ -441,19 +510,16 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     if held:
         (reduced,) = run_study(emulators, data.series, subsets={"reduced": tuple(held)},
                                fixed_at=held, **common)
-    natural = space.from_theta((reduced or full).fit.theta)
-    estimate = space.as_dict(natural)
-    simulation = simulate(model, estimate, inflow=setup.samples, settings=setup.settings,
-                          network=setup.network, bounds=space)
-    emulated = emulators.predict(natural[None], outputs)
-    instants = condensed_slice(simulation.t.size)  # the emulated series' instants
-    residual = np.concatenate([simulation.midpoint(q)[instants] - emulated[q][0] for q in outputs])
+    estimate = space.as_dict(space.from_theta((reduced or full).fit.theta))
+    simulation, quality, check, failure = check_at_estimate(setup, estimate, data, emulators,
+                                                            errors.emulator[0].matrix)
     intervals = {"full": _intervals(full, space, levels, options)}
     if reduced is not None:
         intervals["reduced"] = _intervals(reduced, space, levels, options)
     given = tuple(fixed) if isinstance(fixed, Mapping) else ()
-    return Identification(model, data, design, space, levels, full, reduced, held, source, needs,
-                          given, intervals, estimate, simulation, fit_quality(data, simulation),
-                          emulator_check(residual, errors.emulator[0].matrix), errors.describe(), setup.describe() | {
-                              "train_sha256": train.manifest.get("sha256"),
-                              "validation_sha256": validation.manifest.get("sha256")})
+    return Identification(
+        model, data, design, space, levels, full, reduced, held, source, needs, given, intervals,
+        estimate, simulation, quality, check, errors.describe(),
+        setup.describe() | {"train_sha256": train.manifest.get("sha256"),
+                            "validation_sha256": validation.manifest.get("sha256")},
+        simulation_error=failure)

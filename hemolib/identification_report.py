@@ -9,9 +9,13 @@
 * ``fit.png``: the measured samples against the PDE at the estimate, in the
   file's units;
 * ``profiles.png`` (and ``profiles_reduced.png``): the profile likelihoods;
-* ``report.md``: a short page with the answer, the tables and the figures.
+* ``report.md``: a short page with the outcome (:data:`~hemolib.identification.OUTCOMES`),
+  the tables and the figures.
 
 Nothing is written half: every file goes through a temporary file and a rename.
+``summary.json`` and ``parameters.csv`` are written before any figure, and a
+figure that cannot be drawn is named in ``report.md`` with the reason (its
+traceback in :data:`LOG`), so that a figure never loses the analysis.
 """
 
 from __future__ import annotations
@@ -20,13 +24,22 @@ import csv
 import io
 import json
 import os
+import traceback
 from pathlib import Path
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from .datasets import atomic_write_text, parse_qoi
-from .measurements import unit_factor
+from .measurements import CONVERSIONS, unit_factor
 from .parameters import unit_text
+
+FIGURES = ("fit.png", "profiles.png", "profiles_reduced.png")
+"""The figures a report may hold."""
+
+LOG = "identify.log"
+"""The file of a report folder with the tracebacks of figures that could not be drawn (the
+command line writes a failed ``identify``'s there too)."""
 
 
 def _level_text(level: float) -> str:
@@ -57,22 +70,94 @@ def _parameter_rows(result) -> list[dict]:
     return rows
 
 
+def _quantities(qois: Sequence[str]) -> str:
+    """``["P1", "A2"]`` -> ``"P1, A2 (MPA pressure, LPA area)"``."""
+    from .plotting import qoi_label
+
+    return f"{', '.join(qois)} ({', '.join(qoi_label(q, unit=False) for q in qois)})"
+
+
+def _noise_text(qoi: str, noise: Mapping) -> str:
+    """``"Q2 5 % of its maximum"`` or ``"P1 2 mmHg"`` (hemolib's unit) of one noise level."""
+    if noise["kind"] == "relative":
+        return f"{qoi} {100 * noise['sd']:g} % of its maximum"
+    return f"{qoi} {noise['sd']:.3g} {next(iter(CONVERSIONS[parse_qoi(qoi)[0]]))}"
+
+
+def advice(measured: Sequence[str], noise: Mapping) -> list[str]:
+    """What could identify parameters that these measurements identify none of.
+
+    Parameters
+    ----------
+    measured : sequence of str
+        The measured quantities, e.g. ``["Q2", "Q3"]``.
+    noise : mapping
+        {qoi: {"kind", "sd"}} of the noise levels given
+        (:meth:`~hemolib.measurements.Measurements.describe`), empty for the
+        study's weights.
+
+    Returns
+    -------
+    list of str
+        The quantities that complete the data to each of the study's designs
+        (:data:`~hemolib.identifiability.likelihood.DESIGNS`), those every design
+        has first; and a noise level lower than the one given, or one at all.
+    """
+    from .identifiability.likelihood import DESIGNS
+
+    adds: dict[tuple, list[str]] = {}
+    for name, design in DESIGNS.items():
+        missing = tuple(q for q in design if q not in measured)
+        if missing:
+            adds.setdefault(missing, []).append(f"{name} ({'+'.join(design)})")
+    lines = []
+    everywhere = [q for q in next(iter(DESIGNS.values())) if q not in measured
+                  and all(q in design for design in DESIGNS.values())]
+    if everywhere:
+        lines.append(f"Measure {_quantities(everywhere)}: every design of the study has it, "
+                     "these data do not.")
+    if adds:
+        lines.append("Measurements that complete these data to a design of the study: "
+                     + "; ".join(f"{_quantities(list(missing))} for {' and '.join(names)}"
+                                 for missing, names in adds.items()) + ".")
+    if noise:
+        levels = ", ".join(_noise_text(q, level) for q, level in noise.items())
+        lines.append(f"A lower noise level than the one given ({levels}): the profiles' "
+                     "curvature grows as 1/sd^2.")
+    else:
+        lines.append("Noise levels (`--noise`): without them the profiles use the study's "
+                     "weights, which depend on the units, not the data's precision.")
+    return lines
+
+
 def summary(result) -> dict:
-    """Plain data of an :class:`~hemolib.identification.Identification` (JSON-able)."""
+    """Plain data of an :class:`~hemolib.identification.Identification` (JSON-able).
+
+    ``outcome`` is the result's (:data:`~hemolib.identification.OUTCOMES`),
+    ``advice`` what could help when nothing is identifiable (:func:`advice`,
+    else empty), ``simulation`` the PDE at the estimate: its cycles and
+    convergence, or ``error`` {"type", "message"} when it failed (``fit_quality``
+    and ``emulator_check`` are then None).
+    """
+    measurements = result.measurements.describe()
+    simulation = result.simulation
     return {
-        "model": result.model, "design": result.design, "levels": list(result.levels),
-        "class_level": result.levels[0],
-        "measurements": result.measurements.describe(),
+        "model": result.model, "design": result.design, "outcome": result.outcome,
+        "levels": list(result.levels), "class_level": result.levels[0],
+        "measurements": measurements,
         "setup": result.setup, "errors": result.errors,
         "identifiable": list(result.identifiable),
         "held": result.held, "held_source": result.held_source, "given": list(result.given),
         "needs_values": list(result.needs_values),
         "conditional": bool(result.held),
+        "advice": (advice(list(measurements["series"]), measurements["noise"])
+                   if result.outcome == "none identifiable" else []),
         "parameters": _parameter_rows(result),
         "fit_quality": result.fit_quality,
         "emulator_check": result.emulator_check,
-        "simulation": {"cycles": result.simulation.cycles,
-                       "converged": bool(result.simulation.converged)}}
+        "simulation": {"cycles": None if simulation is None else simulation.cycles,
+                       "converged": simulation is not None and bool(simulation.converged),
+                       "error": result.simulation_error}}
 
 
 def _format(value) -> str:
@@ -142,35 +227,55 @@ def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
 
 
-def report_markdown(record: dict, figures: list[str], comments: list[str]) -> str:
-    """The report page: the answer, the parameter tables, the fit and the figures."""
-    levels, main = record["levels"], record["class_level"]
-    rows = record["parameters"]
-    lines = [f"# Identifiability of the {record['model']} model from {record['design']}", ""]
-    lines += [f"> {c}" for c in comments] + ([""] if comments else [])
+def _held_text(record: dict) -> tuple[str, str]:
+    """(``"k1 = 2e+07, k2 = -22"``, ``"the values given"`` or the full fit's) of the held values."""
+    held = ", ".join(f"{k} = {v:.4g}" for k, v in record["held"].items())
+    source = ("the values given" if record["held_source"] == "given"
+              else "the full fit's values (the study's choice; they are not identified)")
+    return held, source
+
+
+def _outcome_lines(record: dict) -> list[str]:
+    """The answer: what is identifiable, and what the analysis could do with it."""
+    main, outcome = _level_text(record["class_level"]), record["outcome"]
+    held, source = _held_text(record)
     identifiable = record["identifiable"] or ["none"]
-    lines += [f"**Identifiable with every parameter free** ({_level_text(main)} profile-likelihood "
-              f"intervals over the whole bounds): {', '.join(identifiable)}.", ""]
-    if record["held"]:
-        held = ", ".join(f"{k} = {v:.4g}" for k, v in record["held"].items())
-        source = ("the values given" if record["held_source"] == "given"
-                  else "the full fit's values (the study's choice; they are not identified)")
+    lines = [f"**Identifiable with every parameter free** ({main} profile-likelihood "
+             f"intervals over the whole bounds): {', '.join(identifiable)}.", ""]
+    if outcome == "none identifiable":
+        checked = (f"The PDE is checked at {source}: {held}." if held else
+                   "The estimate is the fit with every parameter free, which these data do not "
+                   "determine.")
+        lines += [f"**Nothing is identifiable** from {record['design']}: no profile rises above "
+                  f"the {main} threshold on both sides within the bounds (the flat profiles are "
+                  f"in profiles.png), so nothing can be calibrated. {checked}", "",
+                  "What could help:", ""] + [f"- {line}" for line in record["advice"]] + [""]
+    elif outcome == "all identifiable":
+        lines += [f"**Every parameter is identifiable** from {record['design']}: none needs "
+                  "holding, and the estimate is the fit with every parameter free.", ""]
+    elif outcome == "calibrated":
         lines += [f"**Calibrated** with {held} held at {source}. The calibrated values and "
                   "intervals are conditional on these held values: other values give other "
                   "estimates.", ""]
+    else:
+        lines += [f"**Not calibrated**: give values for {', '.join(record['needs_values'])} "
+                  "(`fixed={...}`, or `--fix NAME=VALUE` on the command line) to hold them and "
+                  "calibrate the identifiable parameters.", ""]
     unused = [name for name in record["given"] if name in record["identifiable"]]
     if unused:
         lines += [f"Values given for {', '.join(unused)} are not used: the data identify "
                   f"{'them' if len(unused) > 1 else 'it'}.", ""]
-    if not record["held"] and record["needs_values"]:
-        lines += [f"**Not calibrated**: give values for {', '.join(record['needs_values'])} "
-                  "(`fixed={...}`, or `--fix NAME=VALUE` on the command line) to hold them and "
-                  "calibrate the identifiable parameters.", ""]
+    return lines
+
+
+def _table_lines(record: dict) -> list[str]:
+    """The parameter tables: every parameter free, and calibrated where there is a step."""
+    levels, rows = record["levels"], record["parameters"]
     header = ["parameter", "unit", "bounds", "class", "MLE"] + [
         f"{_level_text(level)} interval" for level in levels]
     table = [[r["name"], r["unit"], interval_text(r["bounds"]), r["class"], _format(r["mle"])]
              + [interval_text(r["ci"][str(level)]) for level in levels] for r in rows]
-    lines += ["## Every parameter free", "", _markdown_table(header, table), ""]
+    lines = ["## Every parameter free", "", _markdown_table(header, table), ""]
     calibrated = [r for r in rows if "calibrated" in r]
     if calibrated:
         table = [[r["name"], r["unit"], r["calibrated"]["class"], _format(r["calibrated"]["mle"])]
@@ -178,26 +283,44 @@ def report_markdown(record: dict, figures: list[str], comments: list[str]) -> st
                  for r in calibrated]
         lines += ["## Calibrated (conditional on the held values)", "",
                   _markdown_table(header[:2] + header[3:], table), ""]
+    return lines
+
+
+def _check_lines(record: dict) -> list[str]:
+    """The PDE at the estimate against the measurements and the emulators, or its failure."""
+    lines = ["## The PDE at the estimate against the measurements", ""]
+    failure = record["simulation"]["error"]
+    if failure is not None:
+        return lines + [
+            f"**The PDE failed at the estimate**: {failure['type']}: {failure['message']}", "",
+            "Its fit to the measurements and the emulators' check there are not available. "
+            "The results above rest on the emulators alone, trained on runs that succeeded: "
+            "confirm the estimate's region with the simulator before relying on them.", ""]
     fit = record["fit_quality"]
     table = [[q, f"{v['rms']:.4g}", _format(v["sd"]), _format(v["ratio"])] for q, v in fit.items()]
-    lines += ["## The PDE at the estimate against the measurements", "",
-              "RMS of measured minus simulated samples at the measurement instants (mmHg, mL/s, "
+    lines += ["RMS of measured minus simulated samples at the measurement instants (mmHg, mL/s, "
               "cm^2) and its ratio to the noise sd: about 1 when the model explains the data up "
               "to the noise.", "", _markdown_table(["series", "RMS", "noise sd", "RMS / sd"],
                                                     table), ""]
     check = record["emulator_check"]
     if check["consistent"]:
-        lines += [f"The emulators' error at the estimate is within their error model (squared "
-                  f"Mahalanobis norm per instant {check['mahalanobis_per_dof']:.2f}, p = "
-                  f"{check['p_value']:.2g}). This checks the error's size, not whether it lies "
-                  "in the directions the data constrain, where it moves the intervals.", ""]
-    else:
-        lines += [f"**Warning: the emulators are biased at the estimate** beyond their error "
-                  f"model (squared Mahalanobis norm per instant {check['mahalanobis_per_dof']:.2f} "
-                  f"over {check['instants']} instants, p = {check['p_value']:.2g}): the intervals "
-                  "may be misplaced or too narrow, and a parameter called identifiable may not "
-                  "be. Refine the emulators locally (more training runs near the estimate) "
-                  "before relying on them.", ""]
+        return lines + [
+            f"The emulators' error at the estimate is within their error model (squared "
+            f"Mahalanobis norm per instant {check['mahalanobis_per_dof']:.2f}, p = "
+            f"{check['p_value']:.2g}). This checks the error's size, not whether it lies "
+            "in the directions the data constrain, where it moves the intervals.", ""]
+    return lines + [
+        f"**Warning: the emulators are biased at the estimate** beyond their error "
+        f"model (squared Mahalanobis norm per instant {check['mahalanobis_per_dof']:.2f} "
+        f"over {check['instants']} instants, p = {check['p_value']:.2g}): the intervals "
+        "may be misplaced or too narrow, and a parameter called identifiable may not "
+        "be. Refine the emulators locally (more training runs near the estimate) "
+        "before relying on them.", ""]
+
+
+def _note_lines(record: dict) -> list[str]:
+    """Caveats of the model and of the study's weights."""
+    lines = []
     if record["model"] == "structured-tree":
         lines += ["**Structured tree**: its outputs change steeply with alpha and beta where the "
                   "trees are deep (small rmin) and in steps where a branch gains or loses a "
@@ -206,10 +329,33 @@ def report_markdown(record: dict, figures: list[str], comments: list[str]) -> st
                   "although the emulators' error there was within their error model. Confirm an "
                   "identifiable parameter with the simulator's own profile likelihood (notebook "
                   "05) before relying on it.", ""]
-    noise = record["errors"]["measurement"]
-    if noise["kind"] == "study":
+    if record["errors"]["measurement"]["kind"] == "study":
         lines += ["Weights: the study's (sigma^2 = each series' mean), which depend on the units: "
                   "give noise levels (`--noise P1=2mmHg`) for calibrated intervals.", ""]
+    return lines
+
+
+def report_markdown(record: dict, figures: list[str], comments: list[str],
+                    not_drawn: Mapping[str, str] | None = None) -> str:
+    """The report page: the outcome, the parameter tables, the fit and the figures.
+
+    Parameters
+    ----------
+    record : dict
+        :func:`summary` of the result.
+    figures : list of str
+        The figure files drawn, shown on the page.
+    comments : list of str
+        Lines quoted at the top (the measurements file's comments).
+    not_drawn : mapping, optional
+        {figure file: why it is not drawn}, said on the page.
+    """
+    lines = [f"# Identifiability of the {record['model']} model from {record['design']}", ""]
+    lines += [f"> {c}" for c in comments] + ([""] if comments else [])
+    lines += _outcome_lines(record) + _table_lines(record) + _check_lines(record)
+    lines += _note_lines(record)
+    lines += [f"*{name} is not drawn: {why}.*" for name, why in (not_drawn or {}).items()]
+    lines += [""] if not_drawn else []
     lines += [f"![{Path(f).stem}]({f})" for f in figures]
     return "\n".join(lines) + "\n"
 
@@ -229,38 +375,82 @@ def _comments(source: Path) -> list[str]:
 
 
 def _save_figure(fig, path: Path) -> None:
+    """Write ``fig`` to ``path`` through a temporary file and a rename, and close it."""
     import matplotlib.pyplot as plt
 
     temporary = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(temporary, dpi=120)
-    plt.close(fig)
-    os.replace(temporary, path)
+    try:
+        fig.savefig(temporary, dpi=120)
+        os.replace(temporary, path)
+    finally:
+        plt.close(fig)
+        temporary.unlink(missing_ok=True)
+
+
+def _figure_plan(result) -> list[tuple[str, object]]:
+    """(file, draw) of each figure of the report: ``draw`` a function of no arguments returning
+    the figure, or the reason (str) why there is none."""
+    from .identification import level_delta
+    from .plotting import plot_profiles
+
+    levels = dict(zip(result.levels[1:], map(level_delta, result.levels[1:])))
+
+    def profiles(step, title: str):
+        return lambda: plot_profiles([step], result.space, f"{result.design}, {title}",
+                                     levels=levels)
+
+    plan = [("fit.png", "the PDE failed at the estimate" if result.simulation is None
+             else lambda: plot_fit(result)),
+            ("profiles.png", profiles(result.full, "every parameter free"))]
+    if result.reduced is not None:
+        plan.append(("profiles_reduced.png",
+                     profiles(result.reduced, f"calibrated with {', '.join(result.held)} held")
+                     if result.reduced.profiles else
+                     "every parameter is held, so the calibrated step has no profile"))
+    return plan
+
+
+def _draw_figures(plan: list[tuple[str, object]], out: Path) -> tuple[list[str], dict, list]:
+    """Draw the figures of ``plan`` into ``out``: (files drawn, {file: why not drawn},
+    tracebacks of those that failed)."""
+    drawn, not_drawn, tracebacks = [], {}, []
+    for name, draw in plan:
+        if isinstance(draw, str):
+            not_drawn[name] = draw
+            continue
+        try:
+            _save_figure(draw(), out / name)
+        except Exception as exc:  # a figure that fails must not lose the report
+            not_drawn[name] = f"{type(exc).__name__}: {exc} (the traceback is in {LOG})"
+            tracebacks.append(f"{name}:\n{traceback.format_exc()}")
+        else:
+            drawn.append(name)
+    return drawn, not_drawn, tracebacks
 
 
 def write_report(result, out: str | os.PathLike) -> Path:
     """Write the report of an :class:`~hemolib.identification.Identification` into folder ``out``
-    (created); return the path of ``report.md``."""
-    from .identification import level_delta
-    from .plotting import plot_profiles
+    (created); return the path of ``report.md``.
 
+    ``summary.json`` and ``parameters.csv`` come first; then the figures, each
+    of which that fails is named in ``report.md`` with its error (tracebacks in
+    :data:`LOG`) instead of raising. Figures and a log of an earlier report in
+    ``out`` that this one does not have are removed.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     record = summary(result)
-    figures = ["fit.png", "profiles.png"]
-    _save_figure(plot_fit(result), out / "fit.png")
-    levels = dict(zip(result.levels[1:], map(level_delta, result.levels[1:])))
-    _save_figure(plot_profiles([result.full], result.space,
-                               f"{result.design}, every parameter free", levels=levels),
-                 out / "profiles.png")
-    if result.reduced is not None:
-        _save_figure(plot_profiles([result.reduced], result.space,
-                                   f"{result.design}, calibrated with "
-                                   f"{', '.join(result.held)} held", levels=levels),
-                     out / "profiles_reduced.png")
-        figures.append("profiles_reduced.png")
     atomic_write_text(out / "summary.json", json.dumps(record, indent=2) + "\n")
     atomic_write_text(out / "parameters.csv", parameters_csv(record["parameters"], result.levels))
+    drawn, not_drawn, tracebacks = _draw_figures(_figure_plan(result), out)
+    for name in set(FIGURES) - set(drawn):
+        (out / name).unlink(missing_ok=True)
+    if tracebacks:
+        atomic_write_text(out / LOG, "\n".join(tracebacks))
+    else:
+        (out / LOG).unlink(missing_ok=True)
     page = out / "report.md"
-    atomic_write_text(page, report_markdown(record, figures,
-                                            _comments(Path(result.measurements.source))))
+    atomic_write_text(page, report_markdown(record, drawn,
+                                            _comments(Path(result.measurements.source)),
+                                            not_drawn))
     return page

@@ -4,14 +4,16 @@ other levels, the fit check and the command line."""
 from __future__ import annotations
 
 import csv
+import functools
 import json
 
 import numpy as np
 import pytest
 
 from hemolib.cli import main
-from hemolib.datasets import load_dataset
-from hemolib.errors import BoundsError, DatasetError, MeasurementError, ParameterError
+from hemolib.datasets import Dataset, load_dataset
+from hemolib.errors import (BoundsError, DatasetError, MeasurementError, ParameterError,
+                            StabilityError)
 from hemolib import simulate
 from hemolib.identifiability import (THRESHOLD, EmulatorCovariance, ErrorModel, MeasurementNoise,
                                      ProfileOptions, fit_mle, interval_at, make_problem,
@@ -21,6 +23,7 @@ from hemolib.identification import (FULL_FIT, held_values, identify, level_delta
 from hemolib.measurements import analysis_instants, periodic_smoother, read_measurements
 from hemolib.parameters import parameter_space
 from hemolib.pipeline import DATA
+from hemolib.simulator import SimulationResult
 from test_identifiability import linear
 
 PERIOD = 0.8
@@ -91,6 +94,8 @@ def test_held_values_hold_the_non_identifiable_parameters_as_asked():
     non = ["k1", "CT1"]
     assert held_values(None, non, theta, space) == ({}, None, ("k1", "CT1"))
     assert held_values(None, [], theta, space) == ({}, None, ())
+    assert held_values(None, space.names, theta, space) == ({}, None, ())  # nothing to calibrate
+    assert held_values({"k1": 2e7}, space.names, theta, space) == ({}, None, ())
     held, source, needs = held_values(FULL_FIT, non, theta, space)
     assert source == "full fit" and needs == ()
     assert held == pytest.approx({"k1": 1e7, "CT1": 0.3})
@@ -200,22 +205,24 @@ def test_the_report_asks_for_values_and_names_the_study_weights():
 
     row = {"name": "k1", "unit": "g cm^-1 s^-2", "bounds": [1e6, 1e8], "class": "non-identifiable",
            "mle": 5e6, "ci": {"0.95": [None, None], "0.999": [None, None]}, "held_at": None}
-    record = {"model": "windkessel", "design": "P1", "levels": [0.95, 0.999], "class_level": 0.95,
-              "parameters": [row], "identifiable": [], "held": {}, "held_source": None,
-              "given": [],
+    record = {"model": "windkessel", "design": "P1", "outcome": "values needed",
+              "levels": [0.95, 0.999], "class_level": 0.95,
+              "parameters": [row], "identifiable": ["k2"], "held": {}, "held_source": None,
+              "given": [], "advice": [],
               "needs_values": ["k1"], "fit_quality": {"P1": {"rms": 1.0, "sd": None, "ratio": None}},
               "emulator_check": {"mahalanobis_per_dof": 40.0, "instants": 32, "p_value": 0.0,
                                  "consistent": False},
+              "simulation": {"cycles": 3, "converged": True, "error": None},
               "errors": {"measurement": {"kind": "study", "sd": None}}}
     page = report_markdown(record, ["fit.png"], ["SYNTHETIC"])
     assert "> SYNTHETIC" in page and "from P1" in page
-    assert "every parameter free** (95 % profile-likelihood intervals over the whole bounds): none" in page
+    assert "every parameter free** (95 % profile-likelihood intervals over the whole bounds): k2." in page
     assert "**Not calibrated**: give values for k1" in page
     assert "| k1 | g cm^-1 s^-2 | [1e+06, 1e+08] | non-identifiable | 5e+06 | [open, open] |" in page
     assert "the study's (sigma^2 = each series' mean)" in page and "![fit](fit.png)" in page
     assert "Warning: the emulators are biased at the estimate" in page
     assert "are not used" not in page
-    given = report_markdown(record | {"identifiable": ["Rp1"], "given": ["Rp1", "k2"]}, [], [])
+    given = report_markdown(record | {"identifiable": ["Rp1"], "given": ["Rp1", "k1"]}, [], [])
     assert "Values given for Rp1 are not used: the data identify it." in given
     assert "**Structured tree**" not in page
     consistent = {"mahalanobis_per_dof": 1.0, "instants": 32, "p_value": 0.5, "consistent": True}
@@ -274,3 +281,235 @@ def test_emulator_check_accepts_errors_of_its_model_and_flags_larger_ones():
     assert np.mean([c["consistent"] for c in checks]) > 0.99  # 1e-3 false alarms expected
     biased = emulator_check(draws[0] + 3 * np.sqrt(np.diag(covariance)), covariance)
     assert not biased["consistent"] and biased["p_value"] < 1e-3 and biased["instants"] == 64
+
+
+def test_advice_names_what_the_data_lack_and_a_lower_noise():
+    from hemolib.identification_report import advice
+
+    flows = advice(["Q2", "Q3"], {})
+    assert flows[0] == ("Measure P1 (MPA pressure): every design of the study has it, these "
+                        "data do not.")
+    assert ("P1 (MPA pressure) for D1 (P1) and D3 (P1+Q2+Q3); P1, A2, A3 (MPA pressure, LPA "
+            "area, RPA area) for D2 (P1+A2+A3)") in flows[1]
+    assert "`--noise`" in flows[2]
+    pressure = advice(["P1"], {"P1": {"kind": "absolute", "sd": 2.0}})
+    assert "every design" not in pressure[0]
+    assert "A2, A3 (LPA area, RPA area) for D2" in pressure[0] and "Q2, Q3" in pressure[0]
+    assert pressure[1].startswith("A lower noise level than the one given (P1 2 mmHg)")
+    everything = advice(["P1", "A2", "A3", "Q2", "Q3"], {"P1": {"kind": "relative", "sd": 0.05}})
+    assert everything == ["A lower noise level than the one given (P1 5 % of its maximum): the "
+                          "profiles' curvature grows as 1/sd^2."]
+
+
+# Every outcome of identify on a small synthetic problem: each quantity is a waveform
+# mean + pulse sin(2 pi t/T) plus sum_i w_i u_i g_i(t), u the parameters' coordinates in the
+# Legendre box [-1, 1]^9 and g_i the nine shapes 1, sin and cos of harmonics 1-4. MPA pressure
+# depends on every parameter, LPA area on k1, k2, k3 only, the flows on none (to 0.01 mL/s).
+# Its ensembles, linear emulators and "PDE" stand for the real ones: each run takes seconds.
+
+SYNTHETIC = {"P1": (40.0, 8.0, np.full(9, 5.0)),
+             "A2": (3.0, 0.3, np.where(np.arange(9) < 3, 0.2, 0.0)),
+             "Q2": (50.0, 30.0, np.full(9, 0.01)),
+             "Q3": (40.0, 25.0, np.full(9, 0.01))}
+"""{qoi: (mean, pulse [mmHg, mL/s, cm^2], (9,) weights w of the parameters' shapes)}."""
+
+INSTANTS = analysis_instants(PERIOD)
+SPACE = parameter_space("windkessel")
+TRUTH = SPACE.as_dict(SPACE.from_theta(SPACE.unit_to_theta(np.full(9, 0.2))))
+FIX_ALL = [item for name, value in TRUTH.items() for item in ("--fix", f"{name}={value!r}")]
+COARSE = dict(n_points=5, n_starts=2, max_rounds=0)
+QUANTITIES = {"P": ("pressure", "mmHg"), "Q": ("flow", "mL/s"), "A": ("area", "cm^2")}
+
+
+def synthetic_series(params, t) -> dict:
+    """{qoi: (n, len(t)) series} of the synthetic problem at (n, 9) natural parameters."""
+    u = SPACE.to_unit(np.atleast_2d(params))
+    phase = 2 * np.pi * np.asarray(t) / PERIOD
+    shapes = np.stack([np.ones_like(phase)] + [f(k * phase) for k in range(1, 5)
+                                               for f in (np.sin, np.cos)])
+    return {q: mean + pulse * np.sin(phase) + (u * weights) @ shapes
+            for q, (mean, pulse, weights) in SYNTHETIC.items()}
+
+
+def _fields(series: dict, shape: tuple, where) -> dict:
+    """{"pressure", "flow", "area"}: arrays of ones of ``shape`` holding each series at
+    ``where(vessel index)``."""
+    arrays = {name: np.ones(shape) for name, _ in QUANTITIES.values()}
+    for qoi, values in series.items():
+        arrays[QUANTITIES[qoi[0]][0]][where(int(qoi[1]) - 1)] = values
+    return arrays
+
+
+def synthetic_ensemble(n: int, seed: int) -> Dataset:
+    """``n`` runs at a Latin hypercube, scattered by 1e-4 of their values (the emulators'
+    error)."""
+    params = SPACE.sample(n, seed=seed)
+    rng = np.random.default_rng(seed)
+    series = {q: v * (1 + 1e-4 * rng.standard_normal(v.shape))
+              for q, v in synthetic_series(params, INSTANTS).items()}
+    return Dataset("windkessel", params, SPACE.names, t=INSTANTS, ok=np.ones(n, bool),
+                   error=np.full(n, ""), cycles=np.full(n, 3), seconds=np.zeros(n),
+                   manifest={"sha256": f"synthetic {seed}"},
+                   **_fields(series, (n, 3, INSTANTS.size), lambda v: (slice(None), v)))
+
+
+def synthetic_simulate(model, params, inflow, settings, network, bounds) -> SimulationResult:
+    """The synthetic problem's "PDE": its series at the analysis instants."""
+    series = {q: v[0] for q, v in synthetic_series(bounds.validate(params), INSTANTS).items()}
+    return SimulationResult(INSTANTS, x=np.zeros((3, 3)), cycles=3, converged=True, sse=(),
+                            periodicity=0.0, model=model, params=dict(params), settings=settings,
+                            **_fields(series, (3, 3, INSTANTS.size), lambda v: (v, 1)))
+
+
+def synthetic_measurements(folder, columns) -> object:
+    """A measurements file of ``columns``: 20 frames of one 0.8 s beat at TRUTH, noise-free."""
+    frames = np.arange(20) * PERIOD / 20
+    values = synthetic_series(np.array(list(TRUTH.values())), frames)
+    header = ", ".join(["t [s]"] + [f"{q} [{QUANTITIES[q[0]][1]}]" for q in columns])
+    rows = [", ".join([f"{t:.4f}"] + [f"{values[q][0, j]:.8g}" for q in columns])
+            for j, t in enumerate(frames)]
+    return _write(folder / "frames.csv", "\n".join([header, *rows]) + "\n")
+
+
+@pytest.fixture
+def synthetic(tmp_path, monkeypatch):
+    """identify on the synthetic problem: its ensembles (60 training runs, 30 held out),
+    emulators of degree 1 with 9 components, and its "PDE". Returns run(columns, *options):
+    the command line on its measurements with the example's 0.8 s inflow, coarse profiles,
+    -> (exit code, report folder)."""
+    import hemolib.emulator
+    import hemolib.identification
+
+    monkeypatch.setattr(hemolib.identification.Setup, "ensembles", lambda self, *args, **kwargs: (
+        synthetic_ensemble(60, 1), synthetic_ensemble(30, 2)))
+    monkeypatch.setattr(hemolib.emulator, "fit_emulators", functools.partial(
+        hemolib.emulator.fit_emulators, degree=1, n_components=9))
+    monkeypatch.setattr(hemolib.identification, "simulate", synthetic_simulate)
+
+    def run(columns, *options):
+        out = tmp_path / "report"
+        code = main(["identify", "--model", "windkessel",
+                     "--data", str(synthetic_measurements(tmp_path, columns)),
+                     "--inflow", str(EXAMPLE / "inflow.csv"), *options, "--points", "5",
+                     "--starts", "2", "--rounds", "0", "--out", str(out), "--quiet"])
+        return code, out
+
+    return run
+
+
+SUMMARY_KEYS = {"model", "design", "outcome", "levels", "class_level", "measurements", "setup",
+                "errors", "identifiable", "held", "held_source", "given", "needs_values",
+                "conditional", "advice", "parameters", "fit_quality", "emulator_check",
+                "simulation"}
+
+
+def _report(out, figures):
+    """(summary.json, report.md) of a report folder holding exactly these figures, a complete
+    summary and a parameter row per parameter."""
+    assert {p.name for p in out.iterdir()} == {"summary.json", "parameters.csv", "report.md",
+                                               *figures}
+    record = json.loads((out / "summary.json").read_text())
+    assert set(record) == SUMMARY_KEYS
+    with (out / "parameters.csv").open() as handle:
+        assert [r["parameter"] for r in csv.DictReader(handle)] == list(TRUTH)
+    return record, (out / "report.md").read_text()
+
+
+def test_flows_only_no_noise_every_parameter_fixed_reports_that_nothing_is_identifiable(
+        synthetic, capsys):
+    """The flows-only case: 20 frames of Q2 and Q3, the study's weights, --fix for every
+    parameter. The reduced step profiles nothing: the report says so, shows the flat profiles
+    and names what would help."""
+    code, out = synthetic(["Q2", "Q3"], *FIX_ALL)
+    printed = capsys.readouterr()
+    assert code == 0 and printed.err == ""
+    assert "identifiable from Q2+Q3 (every parameter free): none" in printed.out
+    assert "nothing to calibrate" in printed.out
+    record, page = _report(out, {"fit.png", "profiles.png"})
+    assert record["outcome"] == "none identifiable" and record["identifiable"] == []
+    assert record["needs_values"] == [] and record["held"] == pytest.approx(TRUTH)
+    assert all(row["ci"]["0.95"] == [None, None] for row in record["parameters"])  # flat
+    assert record["advice"][0].startswith("Measure P1 (MPA pressure)")
+    assert "**Nothing is identifiable** from Q2+Q3" in page
+    assert "- Measure P1 (MPA pressure): every design of the study has it" in page
+    assert "The PDE is checked at the values given: k1 = 1.585e+07" in page
+    assert "profiles_reduced.png is not drawn: every parameter is held" in page
+    assert "![profiles](profiles.png)" in page and "**Calibrated**" not in page
+
+
+def test_data_that_identify_every_parameter_need_no_held_values(synthetic, capsys):
+    code, out = synthetic(["P1", "Q2"], "--fix", "k1=2e7")
+    assert code == 0 and capsys.readouterr().err == ""
+    record, page = _report(out, {"fit.png", "profiles.png"})
+    assert record["outcome"] == "all identifiable" and record["identifiable"] == list(TRUTH)
+    assert record["held"] == {} and record["advice"] == []
+    for row in record["parameters"]:  # noise-free data: the truth inside every interval
+        low, high = row["ci"]["0.95"]
+        assert low <= TRUTH[row["name"]] <= high, row["name"]
+        assert "calibrated" not in row
+    assert "**Every parameter is identifiable** from P1+Q2: none needs holding" in page
+    assert "Values given for k1 are not used: the data identify it." in page
+
+
+def test_one_measured_column_calibrates_what_it_identifies(synthetic, capsys):
+    code, out = synthetic(["A2"], "--noise", "A2=0.01cm^2", *FIX_ALL)
+    printed = capsys.readouterr().out
+    assert code == 0 and "calibrated with Rp1 = 6.2" in printed
+    record, page = _report(out, {"fit.png", "profiles.png", "profiles_reduced.png"})
+    assert record["outcome"] == "calibrated" and record["design"] == "A2"
+    assert record["identifiable"] == ["k1", "k2", "k3"]
+    assert set(record["held"]) == set(TRUTH) - {"k1", "k2", "k3"}
+    assert list(record["fit_quality"]) == ["A2"] and record["emulator_check"]["consistent"]
+    assert "**Calibrated** with Rp1 = 6.2" in page and "![fit](fit.png)" in page
+
+
+def test_a_pde_failing_at_the_estimate_is_reported_not_raised(synthetic, monkeypatch, capsys):
+    import hemolib.identification
+
+    def unstable(*args, **kwargs):
+        raise StabilityError("non-finite pressure at step 12")
+
+    monkeypatch.setattr(hemolib.identification, "simulate", unstable)
+    code, out = synthetic(["A2"], "--noise", "A2=0.01cm^2", *FIX_ALL)
+    printed = capsys.readouterr()
+    assert code == 0 and printed.err == ""
+    assert ("warning: the PDE failed at the estimate (StabilityError: non-finite pressure at step "
+            "12)") in printed.out
+    record, page = _report(out, {"profiles.png", "profiles_reduced.png"})
+    assert record["outcome"] == "calibrated"
+    assert record["simulation"] == {"cycles": None, "converged": False, "error": {
+        "type": "StabilityError", "message": "non-finite pressure at step 12"}}
+    assert record["fit_quality"] is None and record["emulator_check"] is None
+    assert ("**The PDE failed at the estimate**: StabilityError: non-finite pressure at step "
+            "12") in page
+    assert "fit.png is not drawn: the PDE failed at the estimate" in page
+    assert "![fit]" not in page
+
+
+def test_a_figure_that_fails_is_named_in_the_report_and_loses_nothing(synthetic, tmp_path,
+                                                                      monkeypatch):
+    import hemolib.plotting
+    from hemolib.identification_report import LOG, write_report
+
+    result = identify("windkessel", synthetic_measurements(tmp_path, ["P1"]),
+                      inflow=EXAMPLE / "inflow.csv", progress=False, **COARSE)
+    out = tmp_path / "report"
+    out.mkdir()
+    (out / "profiles_reduced.png").write_bytes(b"of an earlier report")
+
+    def failing(*args, **kwargs):
+        raise ZeroDivisionError("integer division or modulo by zero")
+
+    real = hemolib.plotting.plot_profiles
+    monkeypatch.setattr(hemolib.plotting, "plot_profiles", failing)
+    page = write_report(result, out)
+    record, text = _report(out, {"fit.png", LOG})
+    assert record["outcome"] == "all identifiable"
+    assert ("*profiles.png is not drawn: ZeroDivisionError: integer division or modulo by zero "
+            f"(the traceback is in {LOG}).*") in text and page == out / "report.md"
+    log = (out / LOG).read_text()
+    assert log.startswith("profiles.png:\nTraceback") and "in failing" in log
+    monkeypatch.setattr(hemolib.plotting, "plot_profiles", real)
+    write_report(result, out)  # drawn now: the log of the failure goes
+    assert "not drawn" not in _report(out, {"fit.png", "profiles.png"})[1]
+
