@@ -17,16 +17,37 @@ identify
 demo
     Simulate both models at a typical parameter set, print a summary and
     write a figure.
+
+Exit codes
+----------
+0
+    Done (``identify``: the report is written, whatever it found).
+1
+    ``check-profiles`` found profiles that re-fits improve, or a command stopped
+    with a message naming what it lacks (no profiles to check, dask not installed).
+2
+    Bad input: the command line, or a file or value hemolib refuses, said in one
+    line (``error: <ErrorType>: <message>``).
+3
+    An unexpected failure: one line naming the exception and where in hemolib
+    it was raised, the traceback written to ``<command>.log`` in the command's
+    output folder (``--out`` DIR, the folder of ``--out`` FILE, the results
+    folder), or to a temporary file where that cannot be written.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shlex
 import sys
+import tempfile
 import time
+import traceback
 from pathlib import Path
 
+from .datasets import atomic_write_text
 from .errors import BoundsError, HemolibError, ParameterError
 from .parameters import MODELS, parameter_space, read_bounds, unit_text
 from .simulator import PRESETS, preset, simulate
@@ -281,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="allow parameters outside the sampling bounds (--bounds, else the study's)")
     _add_setup_arguments(sim)
     sim.add_argument("--out", required=True, metavar="FILE.npz", help="output file")
-    sim.set_defaults(func=cmd_simulate)
+    sim.set_defaults(func=cmd_simulate, log_folder=_out_file_folder)
 
     ens = sub.add_parser(
         "ensemble", help="simulate a Latin-hypercube design in parallel, resumably",
@@ -303,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "built-in pulse)")
     _add_setup_arguments(ens)
     ens.add_argument("--quiet", action="store_true", help="no progress bar")
-    ens.set_defaults(func=cmd_ensemble)
+    ens.set_defaults(func=cmd_ensemble, log_folder=_out_file_folder)
 
     run = sub.add_parser(
         "run", help="execute the analysis notebooks into results/",
@@ -313,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="small settings (fewer training samples, lower degree, fewer points)")
     run.add_argument("--only", metavar="01,02", help="comma-separated notebook numbers or names")
     run.add_argument("--results", metavar="DIR", help="output root (default: results/)")
-    run.set_defaults(func=cmd_run)
+    run.set_defaults(func=cmd_run, log_folder=_results_folder)
 
     check = sub.add_parser(
         "check-profiles", help="check saved profiles: can independent re-fits lower any point?",
@@ -330,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="training set of the emulators, if it moved since the profiles were saved "
                             "(their supplements are looked for beside it)")
     check.add_argument("--quiet", action="store_true", help="no progress bar")
-    check.set_defaults(func=cmd_check_profiles)
+    check.set_defaults(func=cmd_check_profiles, log_folder=_results_folder)
 
     ident = sub.add_parser(
         "identify", help="which parameters your measurements identify, and their values",
@@ -368,22 +389,80 @@ def build_parser() -> argparse.ArgumentParser:
                        help="at most this many profile repair rounds (default 6)")
     ident.add_argument("--out", required=True, metavar="DIR", help="report folder")
     ident.add_argument("--quiet", action="store_true", help="no progress bars")
-    ident.set_defaults(func=cmd_identify)
+    ident.set_defaults(func=cmd_identify, log_folder=_out_folder)
 
     demo = sub.add_parser("demo", help="simulate both models once, print a summary, write a figure")
     demo.add_argument("--out", default="results/demo", metavar="DIR",
                       help="output folder (default results/demo)")
-    demo.set_defaults(func=cmd_demo)
+    demo.set_defaults(func=cmd_demo, log_folder=_out_folder)
     return parser
 
 
+def _out_folder(args: argparse.Namespace) -> Path:
+    """The folder of ``--out DIR``."""
+    return Path(args.out)
+
+
+def _out_file_folder(args: argparse.Namespace) -> Path:
+    """The folder of ``--out FILE``."""
+    return Path(args.out).parent
+
+
+def _results_folder(args: argparse.Namespace) -> Path:
+    """The results folder (``--results``, default results/)."""
+    from .pipeline import RESULTS
+
+    return Path(args.results or RESULTS)
+
+
+def _failure_line(exc: BaseException) -> str:
+    """``"ZeroDivisionError: division by zero (hemolib/plotting.py:293, in plot_profiles)"``:
+    the exception and the innermost place in hemolib (else anywhere) it passed through."""
+    package = Path(__file__).resolve().parent
+    frames = traceback.extract_tb(exc.__traceback__)
+    inside = [f for f in frames if package in Path(f.filename).resolve().parents]
+    where = ""
+    if frames:
+        frame = (inside or frames)[-1]
+        path = Path(frame.filename).resolve()
+        name = path.relative_to(package.parent) if inside else path
+        where = f" ({name}:{frame.lineno}, in {frame.name})"
+    message = " ".join(str(exc).split())
+    return f"{type(exc).__name__}{': ' + message if message else ''}{where}"
+
+
+def _log_failure(args: argparse.Namespace, argv: list[str]) -> Path:
+    """Write the command line and the traceback of the exception being handled to
+    ``<command>.log`` in the command's output folder, or to a temporary file where that
+    cannot be written; return its path."""
+    text = f"python -m hemolib {shlex.join(argv)}\n\n{traceback.format_exc()}"
+    try:
+        folder = args.log_folder(args)
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{args.command}.log"
+        atomic_write_text(path, text)
+    except OSError:
+        handle, name = tempfile.mkstemp(prefix=f"hemolib-{args.command}-", suffix=".log")
+        with os.fdopen(handle, "w", encoding="utf-8") as file:
+            file.write(text)
+        path = Path(name)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run a command; return its exit code (see the module's docstring)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except HemolibError as exc:
         print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
+    except Exception as exc:  # not foreseen: one line here, the traceback in the log
+        log = _log_failure(args, argv)
+        print(f"error: {args.command} failed: {_failure_line(exc)}; the traceback is in {log}",
+              file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,6 +52,35 @@ def test_simulate_names_its_own_bounds_switch(tmp_path, capsys):
     assert capsys.readouterr().err == (
         "error: BoundsError: parameter CT1 = 5 (non-dimensional, x 9.66e-4 cm^5/dyn) is outside "
         "the sampling bounds [1e-05, 1.2]; pass --no-bounds to simulate outside them\n")
+
+
+def test_an_unexpected_failure_of_any_command_is_one_line_and_a_log(tmp_path, monkeypatch,
+                                                                    capsys):
+    """Beside the output file; in a temporary file where its folder cannot be made."""
+    import hemolib.cli
+
+    def failing(*args, **kwargs):
+        raise RuntimeError("the solver's workspace is gone")
+
+    monkeypatch.setattr(hemolib.cli, "simulate", failing)
+    args = ["simulate", "--model", "windkessel"]
+    for name, value in DEMO_PARAMETERS["windkessel"].items():
+        args += ["--param", f"{name}={value}"]
+    assert main(args + ["--out", str(tmp_path / "r.npz")]) == 3
+    log = tmp_path / "simulate.log"
+    err = capsys.readouterr().err
+    assert err.startswith("error: simulate failed: RuntimeError: the solver's workspace is gone "
+                          "(hemolib/cli.py:")
+    assert err.endswith(f", in cmd_simulate); the traceback is in {log}\n")
+    assert err.count("\n") == 1
+    assert "RuntimeError: the solver's workspace is gone" in log.read_text()
+    (tmp_path / "file").write_text("not a folder")
+    assert main(args + ["--out", str(tmp_path / "file" / "r.npz")]) == 3
+    err = capsys.readouterr().err
+    elsewhere = Path(err.rsplit("the traceback is in ", 1)[1].strip())
+    assert elsewhere.name.startswith("hemolib-simulate-") and elsewhere.suffix == ".log"
+    assert "Traceback" in elsewhere.read_text()
+    elsewhere.unlink()
 
 
 def _setup_files(tmp_path):

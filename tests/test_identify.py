@@ -513,3 +513,23 @@ def test_a_figure_that_fails_is_named_in_the_report_and_loses_nothing(synthetic,
     write_report(result, out)  # drawn now: the log of the failure goes
     assert "not drawn" not in _report(out, {"fit.png", "profiles.png"})[1]
 
+
+def test_an_unexpected_failure_is_one_line_naming_it_and_a_log(tmp_path, patient, monkeypatch,
+                                                               capsys):
+    import hemolib.identification
+
+    def failing(*args, **kwargs):
+        raise ZeroDivisionError("integer division or modulo by zero")
+
+    monkeypatch.setattr(hemolib.identification, "identify", failing)
+    out = tmp_path / "r"
+    assert main(["identify", "--model", "windkessel", "--data", str(patient),
+                 "--out", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("error: identify failed: ZeroDivisionError: integer division or modulo "
+                          "by zero (hemolib/cli.py:")
+    assert err.endswith(f"in cmd_identify); the traceback is in {out / 'identify.log'}\n")
+    log = (out / "identify.log").read_text()
+    assert log.startswith(f"python -m hemolib identify --model windkessel --data {patient}")
+    assert "Traceback (most recent call last)" in log and "in failing" in log
