@@ -7,7 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test benchmark data clean
+.PHONY: install run test benchmark profile data clean
 
 $(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
@@ -38,6 +38,10 @@ benchmark: $(STAMP)
 	$(PY) benchmarks/profile_speed.py
 	$(PY) benchmarks/coverage_speed.py
 	$(PY) benchmarks/identify_speed.py
+
+# where a simulation's time goes: benchmarks/where_time_goes.json and README's table
+profile: $(STAMP)
+	$(PY) benchmarks/where_time_goes.py --readme
 
 # the shipped data sets (resumable: rerun after an interruption)
 data: $(STAMP)

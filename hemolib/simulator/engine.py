@@ -7,13 +7,14 @@ status codes into specific exceptions.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import ConvergenceError, SettingsError, StabilityError
 from . import convolution as conv
-from . import kernels
+from . import kernels, profiling
 from .grid import Grid
 from .settings import MMHG, SolverSettings
 
@@ -120,12 +121,13 @@ class CycleEngine:
             settings.froude2, scale / MMHG, settings.flow_scale, settings.length_scale**2])
         self.flags = np.array([m, settings.steps_per_output, int(settings.inlet == "ghost-flux"),
                                int(settings.junction_pressure == "total"), memory_from,
-                               int(partitioned)], dtype=np.int64)
+                               int(partitioned), 0], dtype=np.int64)
         self.geo = np.column_stack([grid.theta, grid.f, grid.a0, grid.sqrt_a0])
         self.rec_nodes, inverse = np.unique(grid.rec_nodes, return_inverse=True)
         self.rec_index = inverse.reshape(grid.rec_nodes.shape)
         self.info = np.zeros(4, dtype=np.int64)
         self.finfo = np.zeros(1)
+        self.ticks = np.zeros(kernels.N_PARTS, dtype=np.int64)
 
     def empty_history(self) -> np.ndarray:
         """Zero outlet pressure histories."""
@@ -150,11 +152,17 @@ class CycleEngine:
         """
         g = self.grid
         rec = np.empty((3, self.rec_nodes.size, self.settings.outputs_per_period))
+        profile = profiling.active() is not None
+        self.flags[6] = profiling.counting()
+        self.ticks[:] = 0
+        start = time.perf_counter()
         kernels.run_cycle(n0, state.u, state.history, g.off, g.ncell, self.geo, g.node_vessel,
                           g.junctions, self.out_vessel, self.out_kind,
                           self.wk, self.y0, self.yrev, self.hspec, self.fdl, self.tail, self.acc,
                           self.fft_rev, self.fft_tw, self.schedule, self.consts, self.flags,
-                          self.rec_nodes, rec, self.info, self.finfo)
+                          self.rec_nodes, rec, self.info, self.finfo, self.ticks)
+        if profile:
+            profiling.add_cycle(self.ticks, time.perf_counter() - start)
         if self.info[0] != kernels.OK:
             self._raise(self.info.copy(), float(self.finfo[0]))
         values = rec[:, self.rec_index]  # (3, V, 3, 2, T)

@@ -16,7 +16,9 @@ Data layout (everything non-dimensional):
   per unit area);
 * ``flags`` = (steps per period M, steps per output, inlet kind
   [0 characteristic, 1 ghost flux], total-pressure junction [0/1], first step
-  using the outlet memory, partitioned convolution [0/1]).
+  using the outlet memory, partitioned convolution [0/1], profile [0/1]);
+* with the profile flag set, ``ticks[part]`` accumulates the processor cycles
+  (:func:`~hemolib.simulator.clock.tick`) spent in each ``PART_*`` of the steps.
 
 Helpers take and return scalars where they can: numba passes every array as
 a multi-field structure, so lean signatures keep the per-step cost down. The
@@ -33,6 +35,7 @@ import numpy as np
 from numba import njit
 
 from . import convolution as conv
+from .clock import tick
 from .wall import dpressure, dpressure_flux, pressure, pressure_flux, wave_speed
 
 OK = 0
@@ -45,6 +48,16 @@ NONFINITE = 6
 
 OUTLET_WINDKESSEL = 1
 OUTLET_TREE = 2
+
+PART_LAX_WENDROFF = 0
+PART_INLET = 1
+PART_JUNCTION = 2
+PART_OUTLET = 3
+PART_CONVOLUTION = 4
+PART_REST = 5
+"""Kernel parts of the profile: Lax-Wendroff steps, inlet, junction and outlet Newton
+solves, outlet convolution, and the rest (recording outputs, loop, set-up)."""
+N_PARTS = 6
 
 OUTLET_TOL = 1e-4
 """Outlet Newton tolerance on both the step and the residual (the reference's)."""
@@ -59,6 +72,14 @@ JUNCTION_STALL_TOL = 1e-8
 JUNCTION_MAXIT = 50
 
 _JIT = dict(cache=True, error_model="numpy")
+
+
+@njit(**_JIT)
+def _lap(ticks, part, start):
+    """Add the cycles since ``start`` to ``ticks[part]``; return the current count."""
+    now = tick()
+    ticks[part] += now - start
+    return now
 
 
 @njit(**_JIT)
@@ -433,7 +454,7 @@ def _junction_newton(x, jd, consts, total, res, jac, dx, lev):
 @njit(**_JIT)
 def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vessel, out_kind, wk,
               y0, yrev, hspec, fdl, tail, acc, fft_rev, fft_tw, inflow, consts, flags, rec_nodes,
-              rec, info, finfo):
+              rec, info, finfo, ticks):
     """Advance the network by one period of M steps, from global step ``n0``.
 
     ``state`` (2, nodes) holds A and Q at step n0 on entry and at n0 + M on exit;
@@ -448,6 +469,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
     total = flags[3]
     mem_from = flags[4]
     partitioned = flags[5]
+    profile = flags[6]
+    t0 = tick() if profile else 0
     k = consts[0]
     u_old = state.copy()
     u_new = state.copy()
@@ -473,15 +496,21 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
     ghost = np.empty((n_junc, 3, 6))  # last three junction solutions, newest first
     n_out = out_vessel.size
     block = tail.shape[1]
+    if profile:
+        t0 = _lap(ticks, PART_REST, t0)
     if partitioned:
         for o in range(n_out):
             if out_kind[o] == OUTLET_TREE:
                 conv.rebuild_delay_line(hist[o], n0, fdl[o], m, fft_rev, fft_tw)
+        if profile:
+            t0 = _lap(ticks, PART_CONVOLUTION, t0)
     info[0] = OK
     for step in range(m):
         n = n0 + step
         info[1] = n
         bad = _lw_step(u_old, u_new, half, scratch, node_geo, consts)
+        if profile:
+            t0 = _lap(ticks, PART_LAX_WENDROFF, t0)
         if bad >= 0:
             v = node_vessel[bad]
             info[0] = CFL
@@ -513,6 +542,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
             a_in = u_old[0, 0] - geo[0, 0] * (half[1, 0] - ghost_flux)
         u_new[0, 0] = a_in
         u_new[1, 0] = q_in
+        if profile:
+            t0 = _lap(ticks, PART_INLET, t0)
         for jr in range(n_junc):
             _junction_data(junctions[jr], u_old, half, off, ncell, geo, jd, nodes)
             if step >= 3:  # quadratic extrapolation of the last three solutions
@@ -533,6 +564,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
                 ghost[jr, 2, i] = ghost[jr, 1, i]
                 ghost[jr, 1, i] = ghost[jr, 0, i]
                 ghost[jr, 0, i] = x[i]
+        if profile:
+            t0 = _lap(ticks, PART_JUNCTION, t0)
         j1 = (n + 1) % m
         for o in range(n_out):
             v = out_vessel[o]
@@ -557,6 +590,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
                         memory = k * (conv.head_memory(yrev[o], hist[o], j1, block) + tail[o, r])
                 elif n >= mem_from:
                     memory = k * conv.direct_memory(yrev[o], hist[o], j1)
+                if profile:
+                    t0 = _lap(ticks, PART_CONVOLUTION, t0)
                 a_out, q_out, p_out, lam = _outlet_tree(a_n, q_n, a_m, q_m, guess, th, f, sa0,
                                                         y0[o], memory, consts)
                 hist[o, j1] = p_out
@@ -572,6 +607,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
                 return
             u_new[0, node] = a_out
             u_new[1, node] = q_out
+            if profile:
+                t0 = _lap(ticks, PART_OUTLET, t0)
         u_old, u_new = u_new, u_old
         if (step + 1) % every == 0:
             j = (step + 1) // every - 1
@@ -587,4 +624,6 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
                 rec[0, r, j] = pr * consts[6]
                 rec[1, r, j] = u_old[1, node] * consts[7]
                 rec[2, r, j] = u_old[0, node] * consts[8]
+        if profile:
+            t0 = _lap(ticks, PART_REST, t0)
     state[:] = u_old

@@ -15,6 +15,7 @@ from .engine import CycleEngine, Outlet, State
 from .grid import build_grid
 from .inflow import resolve_inflow
 from .lumped import periodic_orbit
+from .profiling import phase
 from .result import SimulationResult
 from .settings import MMHG, SolverSettings, preset
 from .structured_tree import TreeParameters, structured_tree
@@ -86,23 +87,31 @@ def simulate(model: str, params: Mapping[str, float], *,
     >>> round(float(result.flow[0, 1].mean()), 2)
     97.22
     """
+    with phase("run"):
+        return _simulate(model, params, inflow, settings, check_bounds, network, bounds)
+
+
+def _simulate(model, params, inflow, settings, check_bounds, network, bounds):
     model = check_model(model)
     settings, samples = resolve_inflow(inflow, preset(model) if settings is None else settings)
     space = parameter_space(model, bounds)
     values = dict(zip(space.names, space.validate(params, check_bounds).tolist()))
     network = study_network(network)
     grid = build_grid(network, settings, values["k1"], values["k2"], values["k3"])
-    if model == "windkessel":
-        if settings.inflow_wrap != "zero":
-            raise SettingsError("settings.inflow_wrap = 'lpa-admittance' needs structured-tree outlets")
-        outlets = _windkessel_outlets(network, values, settings)
-    else:
-        outlets = _tree_outlets(network, values, settings)
+    with phase("outlet models"):
+        if model == "windkessel":
+            if settings.inflow_wrap != "zero":
+                raise SettingsError("settings.inflow_wrap = 'lpa-admittance' needs "
+                                    "structured-tree outlets")
+            outlets = _windkessel_outlets(network, values, settings)
+        else:
+            outlets = _tree_outlets(network, values, settings)
     schedule = inflow_schedule(samples / settings.flow_scale, settings,
                                _wrap_value(outlets, settings))
     engine = CycleEngine(grid, outlets, schedule, settings, network.names,
                          memory_from=_memory_start(settings))
-    state = initial_state(engine, settings)
+    with phase("initial state"):
+        state = initial_state(engine, settings)
     cycles, sse, converged, last = periodic_state(engine, state, settings)
     if settings.output_cycle == "extra":
         records = engine.run(cycles * engine.m, state)
@@ -252,6 +261,22 @@ state, which overestimates the change at the inlet; measured on the Windkessel t
 10 needs the fewest cycles)."""
 
 
+def _mix(mixer: AndersonMixer, start: np.ndarray, state: State, engine: CycleEngine,
+         weights: np.ndarray, to_mmhg: float, settings: SolverSettings) -> bool:
+    """Replace ``state`` (the image of ``start``) by the mixed state while mixing pays;
+    return whether ``state`` is still the plain image."""
+    image = _pack(state, engine)
+    # the next plain cycle starts from ``image`` instead of ``start``: its test value
+    # is about (output instants) x (largest pressure change of the state)^2
+    change = np.max(np.abs(weights * (image - start))) * to_mmhg
+    if settings.outputs_per_period * change**2 < MIXING_STOP * settings.cycle_tolerance:
+        return True
+    x_next, plain = mixer.step(start, image)
+    if not plain:
+        _unpack(x_next, state, engine)
+    return plain
+
+
 def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
                    ) -> tuple[int, list[float], bool, np.ndarray]:
     """Run cycles until the periodic test passes; ``state`` ends at the last cycle's end.
@@ -278,7 +303,8 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
     mixer = None
     if settings.acceleration == "anderson":
         n_nodes = state.u.shape[1]
-        weights = _pressure_weights(state, engine, settings)
+        with phase("acceleration"):
+            weights = _pressure_weights(state, engine, settings)
         mixer = AndersonMixer(settings.anderson_memory, weights,
                               valid=lambda x: bool(np.all(np.isfinite(x)) and np.all(x[:n_nodes] > 0)))
         to_mmhg = settings.pressure_scale / MMHG
@@ -287,7 +313,8 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
     sse_history: list[float] = []
     sse = np.inf
     for cycle in range(1, settings.max_cycles + 1):
-        start = _pack(state, engine) if mixer is not None else None
+        with phase("acceleration"):
+            start = _pack(state, engine) if mixer is not None else None
         records = engine.run((cycle - 1) * m, state)
         inlet = records[0, 0, 0]
         if previous is not None:
@@ -298,14 +325,8 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
         previous = inlet
         continued = True
         if mixer is not None:
-            image = _pack(state, engine)
-            # the next plain cycle starts from ``image`` instead of ``start``: its test value
-            # is about (output instants) x (largest pressure change of the state)^2
-            change = np.max(np.abs(weights * (image - start))) * to_mmhg
-            if not settings.outputs_per_period * change**2 < MIXING_STOP * settings.cycle_tolerance:
-                x_next, continued = mixer.step(start, image)
-                if not continued:
-                    _unpack(x_next, state, engine)
+            with phase("acceleration"):
+                continued = _mix(mixer, start, state, engine, weights, to_mmhg, settings)
     if settings.raise_on_nonconvergence:
         raise ConvergenceError(
             f"no periodic steady state within settings.max_cycles = {settings.max_cycles} cycles: "

@@ -1,0 +1,95 @@
+"""README's performance table, rendered from ``where_time_goes.py``'s results.
+
+The table stands in README.md between the markers ``<!-- performance-table:start -->``
+and ``<!-- performance-table:end -->``; this replaces what lies between them.
+
+Usage::
+
+    python benchmarks/performance_table.py [--results FILE] [--readme FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "where_time_goes.json"
+README = ROOT / "README.md"
+START, END = "<!-- performance-table:start -->", "<!-- performance-table:end -->"
+
+LABELS = {
+    "lax-wendroff": "Lax-Wendroff steps",
+    "inlet": "inlet boundary",
+    "junction": "junction Newton solve",
+    "outlet": "outlet Newton solves",
+    "convolution": "structured-tree convolution",
+    "kernel rest": "rest of the kernel loop (outputs)",
+    "outlet models": "building the outlet models (tree impedances)",
+    "initial state": "lumped initial state",
+    "acceleration": "Anderson acceleration",
+    "python": "Python around them (checks, grid, results)",
+}
+"""Row labels of the profile's parts."""
+NAMES = {"windkessel": "Windkessel", "structured-tree": "structured tree"}
+
+
+def render(data: dict) -> str:
+    """The Markdown table (with its caption) of a results dictionary."""
+    models = data["models"]
+    runs = data["design"]["runs"]
+    head = ["part"]
+    for model in models:
+        name = NAMES[model]
+        head += [f"{name}: ms per cycle", "ms per run (share), 1 worker", "2 workers"]
+    lines = ["| " + " | ".join(head) + " |", "| --- |" + " ---: |" * (len(head) - 1)]
+    for part, label in LABELS.items():
+        cells = [label]
+        for figures in models.values():
+            cycle = figures["1"]["per_cycle_ms"].get(part)
+            cells.append("" if cycle is None else f"{cycle:.2f}")
+            for workers in ("1", "2"):
+                f = figures[workers]
+                cells.append(f"{f['per_run_ms'][part]:.1f} ({100 * f['share'][part]:.1f} %)")
+        lines.append("| " + " | ".join(cells) + " |")
+    total = ["whole run"]
+    for figures in models.values():
+        total.append(f"{figures['1']['kernel_cycle_ms']:.2f} (kernel)")
+        total += [f"{figures[w]['run_ms']:.1f}" for w in ("1", "2")]
+    lines.append("| " + " | ".join(f"**{c}**" for c in total) + " |")
+    notes = []
+    for model, figures in models.items():
+        one, two = figures["1"], figures["2"]
+        notes.append(f"{NAMES[model]} {runs[model]} runs, {one['cycles_per_run']:.2f} cycles per "
+                     f"run, {one['failed']} failed; {one['runs_per_s']:.2f} runs/s on one worker, "
+                     f"{two['runs_per_s']:.2f} on two")
+    caption = (
+        "Where a run's time goes (`make profile`: `benchmarks/where_time_goes.py` writes "
+        "`benchmarks/where_time_goes.json`, `benchmarks/performance_table.py` renders "
+        f"this table). Latin-hypercube designs (seed {data['design']['seed']}), fast presets, "
+        f"medians of {data['design']['repeats']} repeats; one worker process, and the design "
+        f"split over two at once ({data['machine']['cpus']} cores): " + "; ".join(notes) + ".")
+    return caption + "\n\n" + "\n".join(lines)
+
+
+def update_readme(data: dict, readme: Path = README) -> None:
+    """Replace the table between the markers of ``readme`` by :func:`render` of ``data``."""
+    text = readme.read_text()
+    if START not in text or END not in text:
+        raise SystemExit(f"{readme} lacks the markers {START} and {END}")
+    start, end = text.index(START) + len(START), text.index(END)
+    readme.write_text(text[:start] + "\n" + render(data) + "\n" + text[end:])
+    print(f"updated the performance table of {readme}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--results", type=Path, default=RESULTS, help="JSON file of the results")
+    parser.add_argument("--readme", type=Path, default=README, help="README to update")
+    args = parser.parse_args()
+    update_readme(json.loads(args.results.read_text()), args.readme)
+
+
+if __name__ == "__main__":
+    main()
