@@ -11,6 +11,7 @@ from ..errors import SettingsError
 from ..network import Network, pulmonary_network
 from .grid import LOCATIONS
 from .settings import SolverSettings
+from .warm import PeriodicState
 
 CONDENSED_SAMPLES = 32
 
@@ -76,6 +77,9 @@ class SimulationResult:
         Names of the three output locations.
     network : Network
         The vessel network simulated.
+    end_state : PeriodicState or None
+        The solver state at the end of the output cycle, to warm-start
+        simulations of the same problem (``simulate(..., warm_start=result)``).
     """
 
     t: np.ndarray
@@ -93,6 +97,7 @@ class SimulationResult:
     vessel_names: tuple[str, ...] = ("MPA", "LPA", "RPA")
     locations: tuple[str, ...] = LOCATIONS
     network: Network = field(default_factory=pulmonary_network, repr=False)
+    end_state: PeriodicState | None = field(default=None, repr=False)
 
     def midpoint(self, qoi: str, times: np.ndarray | None = None) -> np.ndarray:
         """The midpoint series of ``qoi`` (``"P1"``, ``"Q3"``, ...; mmHg, mL/s or cm^2) at the

@@ -19,6 +19,7 @@ from .profiling import phase
 from .result import SimulationResult
 from .settings import MMHG, SolverSettings, preset
 from .structured_tree import TreeParameters, structured_tree
+from .warm import PeriodicState, as_warm_start, check_warm_start, problem_key
 from .windkessel import check_windkessel, windkessel_admittance
 
 
@@ -27,7 +28,8 @@ def simulate(model: str, params: Mapping[str, float], *,
              settings: SolverSettings | None = None,
              check_bounds: bool = True,
              network: None | str | PathLike | Network = None,
-             bounds: None | Bounds | ParameterSpace = None) -> SimulationResult:
+             bounds: None | Bounds | ParameterSpace = None,
+             warm_start: None | SimulationResult | PeriodicState = None) -> SimulationResult:
     """Simulate the pulmonary network to periodic steady state.
 
     Parameters
@@ -59,6 +61,25 @@ def simulate(model: str, params: Mapping[str, float], *,
         natural units for some parameters (the others keep the study's) or a
         parameter space (see :func:`hemolib.parameter_space`); default the
         study's.
+    warm_start : SimulationResult or PeriodicState, optional
+        Start from the periodic state of another simulation (its
+        :attr:`~SimulationResult.end_state`) moved by the lumped model's change
+        between its parameters and these (:mod:`hemolib.simulator.warm`),
+        instead of from the lumped model's orbit; the cycles then run as the
+        second and later ones of a cold start (the structured trees'
+        convolution uses its memory from the first step). The state must belong
+        to the same model, network, inflow and settings; only the settings of
+        the approach to the periodic state (``cycle_tolerance``,
+        ``acceleration``, ...) may differ. At near parameters this needs fewer
+        cycles. The result is another path to the same periodic state and
+        passes the same periodic test: it agrees with the cold start's within
+        the periodicity tolerance, in the test's own measure (the sum over the
+        output instants of the squared difference of MPA inlet pressure), up
+        to what the test leaves of the distance to the exact orbit, which is
+        where the cycles contract slowly some times ``cycle_tolerance`` for
+        either start. ``cycles`` counts the cycles from the warm state. A warm
+        start from far parameters may fail where a cold start would not; start
+        cold then.
 
     Returns
     -------
@@ -74,6 +95,8 @@ def simulate(model: str, params: Mapping[str, float], *,
         If the periodic state is not reached within ``settings.max_cycles``
         (unless ``settings.raise_on_nonconvergence`` is false) or a Newton
         iteration fails.
+    SettingsError
+        Also if ``warm_start`` belongs to another problem.
 
     Examples
     --------
@@ -88,15 +111,20 @@ def simulate(model: str, params: Mapping[str, float], *,
     97.22
     """
     with phase("run"):
-        return _simulate(model, params, inflow, settings, check_bounds, network, bounds)
+        return _simulate(model, params, inflow, settings, check_bounds, network, bounds,
+                         warm_start)
 
 
-def _simulate(model, params, inflow, settings, check_bounds, network, bounds):
+def _simulate(model, params, inflow, settings, check_bounds, network, bounds, warm_start):
     model = check_model(model)
     settings, samples = resolve_inflow(inflow, preset(model) if settings is None else settings)
     space = parameter_space(model, bounds)
     values = dict(zip(space.names, space.validate(params, check_bounds).tolist()))
     network = study_network(network)
+    problem = problem_key(model, settings, network, samples)
+    warm = as_warm_start(warm_start)
+    if warm is not None:
+        check_warm_start(warm, problem)
     grid = build_grid(network, settings, values["k1"], values["k2"], values["k3"])
     with phase("outlet models"):
         if model == "windkessel":
@@ -109,22 +137,35 @@ def _simulate(model, params, inflow, settings, check_bounds, network, bounds):
     schedule = inflow_schedule(samples / settings.flow_scale, settings,
                                _wrap_value(outlets, settings))
     engine = CycleEngine(grid, outlets, schedule, settings, network.names,
-                         memory_from=_memory_start(settings))
+                         memory_from=_memory_start(settings) if warm is None else 0)
     with phase("initial state"):
-        state = initial_state(engine, settings)
-    cycles, sse, converged, last = periodic_state(engine, state, settings)
+        lumped = lumped_state(engine, settings)
+    if warm is not None:
+        state = _warm_state(engine, lumped, warm)
+    elif settings.initial_state == "lumped":
+        state = State(lumped.u.copy(), lumped.history.copy())
+    else:
+        state = rest_state(engine, settings)
+    # a warm start runs its cycles as the second and later ones: only the first cycle of a
+    # cold start applies the inflow of t = 0 (and, from rest, drops the convolution memory)
+    offset = 0 if warm is None else 1
+    cycles, sse, converged, last = periodic_state(engine, state, settings, offset)
     if settings.output_cycle == "extra":
-        records = engine.run(cycles * engine.m, state)
+        records = engine.run((offset + cycles) * engine.m, state)
         periodicity = float(np.sum((records[0, 0, 0] - last[0, 0, 0]) ** 2))
     else:
         records, cycles = last, cycles - 1
         periodicity = sse[-1]  # max_cycles >= 2, so at least one test value exists
+    end = PeriodicState(problem=problem, params=values, converged=converged,
+                        u_offset=state.u - lumped.u,
+                        history_offset=(state.history - lumped.history)[:, : engine.m]
+                        if engine.has_trees else None)
     return SimulationResult(
         t=settings.output_times,
         pressure=records[0], flow=records[1], area=records[2], x=grid.x_out,
         cycles=cycles, converged=converged, sse=tuple(sse),
         periodicity=periodicity, model=model, params=values,
-        settings=settings, vessel_names=network.names, network=network)
+        settings=settings, vessel_names=network.names, network=network, end_state=end)
 
 
 def _windkessel_outlets(network: Network, values: dict, settings: SolverSettings) -> list[Outlet]:
@@ -192,13 +233,20 @@ def inflow_schedule(samples: np.ndarray, settings: SolverSettings, wrap: float) 
     return np.concatenate(([samples[-1]], samples))
 
 
-def initial_state(engine: CycleEngine, settings: SolverSettings) -> State:
-    """Initial state at rest or on the lumped model's periodic orbit."""
+def rest_state(engine: CycleEngine, settings: SolverSettings) -> State:
+    """The state at rest: A = A0 and Q = ``settings.initial_flow`` everywhere, no history."""
+    g = engine.grid
+    a = g.a0[g.node_vessel]
+    return State(np.stack([a, np.full(g.n_nodes, settings.initial_flow)]), engine.empty_history())
+
+
+def lumped_state(engine: CycleEngine, settings: SolverSettings) -> State:
+    """The state of the lumped model's periodic orbit at the end of a period (see
+    :mod:`hemolib.simulator.lumped`): the cold start's initial state, and the reference of
+    the warm starts' offsets."""
     g = engine.grid
     a0 = g.a0[g.node_vessel]
     history = engine.empty_history()
-    if settings.initial_state == "rest":
-        return State(np.stack([a0, np.full(g.n_nodes, settings.initial_flow)]), history)
     m = engine.m
     steps = np.arange(1, m + 1)
     inflow = engine.schedule[np.where(steps % m == 0, m, steps % m)]
@@ -212,6 +260,15 @@ def initial_state(engine: CycleEngine, settings: SolverSettings) -> State:
         ring = np.roll(orbit.pressure, 1)  # entry j holds P at step j (mod M)
         history[:] = np.tile(ring, 2)
     return State(np.stack([a, q]), history)
+
+
+def _warm_state(engine: CycleEngine, lumped: State, warm: PeriodicState) -> State:
+    """The lumped state plus a checked warm start's offsets: the warm start's periodic state
+    moved by the change of the lumped model's state between the two parameter sets."""
+    history = lumped.history.copy()
+    if engine.has_trees:
+        history += np.tile(warm.history_offset, 2)
+    return State(lumped.u + warm.u_offset, history)
 
 
 def _vessel_flows(engine: CycleEngine, outflow: np.ndarray) -> np.ndarray:
@@ -277,7 +334,7 @@ def _mix(mixer: AndersonMixer, start: np.ndarray, state: State, engine: CycleEng
     return plain
 
 
-def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
+def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings, offset: int
                    ) -> tuple[int, list[float], bool, np.ndarray]:
     """Run cycles until the periodic test passes; ``state`` ends at the last cycle's end.
 
@@ -286,7 +343,8 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
     time integration is below ``settings.cycle_tolerance`` [mmHg^2]. With
     Anderson acceleration, mixed states are used while the change of the state
     over a cycle predicts a test value above ``MIXING_STOP`` times the tolerance;
-    the test itself is always applied to two plain consecutive cycles.
+    the test itself is always applied to two plain consecutive cycles. The
+    first cycle starts at step ``offset`` M.
 
     Returns
     -------
@@ -315,7 +373,7 @@ def periodic_state(engine: CycleEngine, state: State, settings: SolverSettings
     for cycle in range(1, settings.max_cycles + 1):
         with phase("acceleration"):
             start = _pack(state, engine) if mixer is not None else None
-        records = engine.run((cycle - 1) * m, state)
+        records = engine.run((offset + cycle - 1) * m, state)
         inlet = records[0, 0, 0]
         if previous is not None:
             sse = float(np.sum((inlet - previous) ** 2))
