@@ -10,7 +10,12 @@ ones. A worker process that dies breaks a process pool: the engine restarts
 its own pool and carries on (a pool passed in by the caller is left to the
 caller, and the run stops cleanly so that the next call resumes). A sample
 that fails with a hemolib error is recorded with the exception's type and
-message; the run goes on.
+message; the run goes on. Within a chunk the samples run as a chain of warm
+starts (:mod:`hemolib.simulator.chain`: nearest-neighbour order, each started
+from the last converged state, a failed one repeated cold), which saves cycles
+where samples lie close together; the chunk files hold them in design order as
+before, their outputs within the periodic test's tolerance of cold starts.
+``cycles`` counts the cycles from each sample's own start.
 
 Store layout::
 
@@ -41,7 +46,8 @@ from .datasets import (OUTCOMES, QUANTITIES, SETUP_KEYS, Dataset, atomic_save, a
 from .errors import DatasetError, HemolibError
 from .network import Network, study_network
 from .parameters import Bounds, ParameterSpace, check_model, parameter_space
-from .simulator import SolverSettings, preset, simulate
+from .simulator import SolverSettings, preset
+from .simulator.chain import simulate_chain
 from .simulator.inflow import resolve_inflow
 from .simulator.result import CONDENSED_SAMPLES, condensed_slice
 from .tasks import TaskError, execute
@@ -56,6 +62,7 @@ class _Task:
     params: np.ndarray
     network: Network
     space: ParameterSpace
+    chain: bool
 
 
 def _simulate_chunk(task: _Task) -> dict[str, np.ndarray]:
@@ -65,20 +72,18 @@ def _simulate_chunk(task: _Task) -> dict[str, np.ndarray]:
     out = {q: np.full(shape, np.nan) for q in QUANTITIES}
     out.update(ok=np.zeros(n, bool), error=np.full(n, "", dtype=object),
                cycles=np.full(n, -1), seconds=np.zeros(n))
-    for i, row in enumerate(task.params):
-        start = time.perf_counter()
-        try:
-            result = simulate(task.model, task.space.as_dict(row), inflow=task.inflow,
-                              settings=task.settings, network=task.network, bounds=task.space)
-        except HemolibError as exc:
-            out["error"][i] = f"{type(exc).__name__}: {exc}"
+    runs = simulate_chain(task.model, task.params, task.space, chain=task.chain,
+                          inflow=task.inflow, settings=task.settings, network=task.network)
+    for i, outcome, seconds in runs:
+        if isinstance(outcome, HemolibError):
+            out["error"][i] = f"{type(outcome).__name__}: {outcome}"
         else:
-            condensed = result.condensed()
+            condensed = outcome.condensed()
             for q in QUANTITIES:
                 out[q][i] = getattr(condensed, q)
             out["ok"][i] = True
-            out["cycles"][i] = result.cycles
-        out["seconds"][i] = time.perf_counter() - start
+            out["cycles"][i] = outcome.cycles
+        out["seconds"][i] = seconds
     out["error"] = out["error"].astype(str)
     return out
 
@@ -134,7 +139,7 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
                  chunk_size: int | None = None, seed: int | None = None,
                  out: str | os.PathLike | None = None,
                  network: None | str | os.PathLike | Network = None,
-                 bounds: None | Bounds | ParameterSpace = None) -> Dataset:
+                 bounds: None | Bounds | ParameterSpace = None, chain: bool = True) -> Dataset:
     """Simulate every row of a parameter table; resumable and parallel.
 
     Parameters
@@ -173,6 +178,9 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
     bounds : mapping or ParameterSpace, optional
         Sampling bounds of the design, as for :func:`hemolib.simulate`: rows
         outside them fail with a BoundsError (default the study's).
+    chain : bool
+        Run each chunk's samples as a chain of warm starts (default); False
+        simulates every sample cold, in design order.
 
     The store's ``design.json`` and the data set's manifest record the setup
     (:func:`hemolib.datasets.setup_record`: network, bounds, period and the
@@ -210,7 +218,7 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
     def tasks(indices: Iterable[int]):
         for i in indices:
             rows = params[i * chunk_size: (i + 1) * chunk_size]
-            yield i, _Task(model, settings, samples, rows, network, space)
+            yield i, _Task(model, settings, samples, rows, network, space, chain)
 
     start = time.perf_counter()
     missing = _missing_chunks(store, n_chunks)
@@ -235,7 +243,8 @@ def run_ensemble(model: str, params_table: np.ndarray, *, store: str | os.PathLi
     manifest = dataset.manifest | setup | {
         "settings_preset": settings.name, "hemolib_version": __version__,
         "git_commit": git_commit(), "seed": seed, "wall_time_s": round(time.perf_counter() - start, 3),
-        "cpu_time_s": round(float(dataset.seconds.sum()), 3), "chunk_size": chunk_size}
+        "cpu_time_s": round(float(dataset.seconds.sum()), 3), "chunk_size": chunk_size,
+        "chain": chain}
     dataset = dataclasses.replace(dataset, manifest=manifest)
     if out is not None:
         dataset.save(out)

@@ -1,0 +1,104 @@
+"""Chains of warm-started simulations: many parameter sets, each started from the last.
+
+:func:`simulate_chain` runs the rows of a parameter table in nearest-neighbour
+order (:func:`chain_order`, in the Legendre box of the parameter space, where
+every parameter's range has length 2) and warm-starts each run from the last
+converged one (:mod:`hemolib.simulator.warm`). A run that fails warm is
+repeated cold, so that a sample fails only where it fails on its own; after a
+failure the chain goes on cold from the next row. Results come back with the
+row index, in chain order.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Iterator
+
+import numpy as np
+
+from ..errors import HemolibError
+from ..parameters import ParameterSpace
+from .result import SimulationResult
+from .run import simulate
+
+
+def chain_order(points: np.ndarray) -> np.ndarray:
+    """Greedy nearest-neighbour tour through ``points``, from the first.
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (N, P) coordinates (e.g. the Legendre box of a parameter space). Rows
+        with non-finite entries go last, in their own order.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) row indices: each after the first is the nearest (Euclidean) row
+        not yet visited to the one before.
+    """
+    points = np.asarray(points, dtype=float)
+    finite = np.all(np.isfinite(points), axis=1)
+    left = list(np.flatnonzero(finite))
+    order = []
+    while left:
+        if order:
+            gaps = np.sum((points[left] - points[order[-1]]) ** 2, axis=1)
+            order.append(left.pop(int(np.argmin(gaps))))
+        else:
+            order.append(left.pop(0))
+    return np.array(order + list(np.flatnonzero(~finite)), dtype=np.int64)
+
+
+def simulate_chain(model: str, rows: np.ndarray, space: ParameterSpace, *, chain: bool = True,
+                   **options) -> Iterator[tuple[int, SimulationResult | HemolibError, float]]:
+    """Simulate every row of ``rows``, as a warm-started chain or one by one.
+
+    Parameters
+    ----------
+    model : {"windkessel", "structured-tree"}
+        The model.
+    rows : numpy.ndarray
+        (N, P) parameters in natural units, columns as ``space.names``.
+    space : ParameterSpace
+        The parameters' space: names, bounds of the bounds check, and the
+        coordinates of the chain's distances.
+    chain : bool
+        True: in :func:`chain_order`, each run warm-started from the last
+        converged one (a run failing warm repeated cold). False: in row order,
+        every run cold, as :func:`~hemolib.simulate` alone.
+    **options
+        ``inflow``, ``settings``, ``network``, ... of :func:`~hemolib.simulate`.
+
+    Yields
+    ------
+    index : int
+        The row.
+    outcome : SimulationResult or HemolibError
+        Its result, or the hemolib error its (cold) run raised.
+    seconds : float
+        Wall time spent on the row (both runs where it was repeated cold).
+    """
+    rows = np.asarray(rows, dtype=float)
+    order = np.arange(rows.shape[0])
+    if chain:
+        with np.errstate(invalid="ignore", divide="ignore"):  # rows the bounds check refuses
+            order = chain_order(space.to_unit(rows))
+    last = None
+    for i in order:
+        start = time.perf_counter()
+        params = space.as_dict(rows[i])
+        outcome = _attempt(model, params, space, last, options)
+        if last is not None and isinstance(outcome, HemolibError):
+            outcome = _attempt(model, params, space, None, options)
+        ok = isinstance(outcome, SimulationResult) and outcome.converged
+        last = outcome if chain and ok else None
+        yield int(i), outcome, time.perf_counter() - start
+
+
+def _attempt(model: str, params: dict, space: ParameterSpace, warm: SimulationResult | None,
+             options: dict) -> SimulationResult | HemolibError:
+    try:
+        return simulate(model, params, bounds=space, warm_start=warm, **options)
+    except HemolibError as exc:
+        return exc
