@@ -38,7 +38,9 @@ Two quirks of the reference simulator are reproduced by default:
 
 ``settings.max_tree_generations`` caps the depth p + q of a tree. The impedance
 recursion runs in a numba kernel: a bottom-up sweep over the distinct nodes for
-each frequency, propagating input admittances in complex scalar arithmetic.
+each block of frequencies, propagating input admittances in real arithmetic
+that vectorises over the block (sine, cosine and expm1 of
+:mod:`hemolib.simulator.vecmath`).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import ParameterError, SettingsError
+from . import vecmath
 from .settings import SolverSettings
 from .wall import stiffness
 
@@ -60,6 +63,7 @@ eta_0.45 offset and divisor 3.2, decay rates 0.085 and 0.06, amplitude 2.44,
 exponent 0.645 and diameter offset 1.1 [um]."""
 
 _SQRT_HALF = math.sqrt(0.5)
+_KERNEL = dict(cache=True, inline="always", error_model="numpy")
 
 
 @dataclass(frozen=True)
@@ -339,71 +343,78 @@ def angular_frequencies(settings: SolverSettings) -> np.ndarray:
 
 # Impedance kernel ---------------------------------------------------------------------
 
+FREQUENCY_BLOCK = 64
+"""Frequencies of one block of the impedance kernel: the input admittances of every node at
+a block's frequencies are kept (2 x nodes x block floats, at most about 700 kB)."""
 
-@njit(cache=True, inline="always")
+
+@njit(**_KERNEL)
 def _sqrt_upper(a, b):
-    """Principal square root (re, im) of a + ib for a > 0, b >= 0, and |a + ib|."""
+    """Principal square root (re, im) of a + ib for b >= 0, and |a + ib|."""
     modulus = math.sqrt(a * a + b * b)
     re = math.sqrt(0.5 * (modulus + a))
     return re, 0.5 * b / re, modulus
 
 
-@njit(cache=True, inline="always")
+@njit(**_KERNEL)
 def _womersley_factor(w, inv_w):
     """Womersley factor phi(w) = (re, im) and |phi|^2 for w > 0 (MODEL.md 8.3).
 
     phi = sqrt(1 - (2/(sqrt(i) w))(1 + 1/(2w))) for w > 3, sqrt(i w^2/8 + w^4/48)
     for w <= 2 and the linear blend (3 - w) phi_low + (w - 2) phi_high between.
+    Both branches are evaluated and one selected, so that loops over w vectorise
+    (the branch not taken may be non-finite).
     """
-    if w > 3.0:
-        b = 2.0 * inv_w * (1.0 + 0.5 * inv_w) * _SQRT_HALF
-        return _sqrt_upper(1.0 - b, b)
+    b = 2.0 * inv_w * (1.0 + 0.5 * inv_w) * _SQRT_HALF
+    high_re, high_im, high_abs2 = _sqrt_upper(1.0 - b, b)
     w2 = w * w
     low_re, low_im, low_abs2 = _sqrt_upper(w2 * w2 / 48.0, 0.125 * w2)
-    if w <= 2.0:
-        return low_re, low_im, low_abs2
-    b = 2.0 * inv_w * (1.0 + 0.5 * inv_w) * _SQRT_HALF
-    high_re, high_im, _ = _sqrt_upper(1.0 - b, b)
-    re = (3.0 - w) * low_re + (w - 2.0) * high_re
-    im = (3.0 - w) * low_im + (w - 2.0) * high_im
-    return re, im, re * re + im * im
+    mid_re = (3.0 - w) * low_re + (w - 2.0) * high_re
+    mid_im = (3.0 - w) * low_im + (w - 2.0) * high_im
+    if w > 3.0:
+        return high_re, high_im, high_abs2
+    if w > 2.0:
+        return mid_re, mid_im, mid_re * mid_re + mid_im * mid_im
+    return low_re, low_im, low_abs2
 
 
-@njit(cache=True, inline="always")
-def _segment_admittance(omega, sqrt_omega, inv_sqrt_omega, w_coef, inv_w_coef, kappa_coef,
-                        g_coef, y_load):
-    """Input admittance 1/Z of one segment at omega > 0 given its load admittance.
+@njit(**_KERNEL)
+def _segment_admittance(omega, sqrt_omega, w_coef, inv_w_coef, kappa_coef, g_coef, yl_re, yl_im):
+    """Input admittance 1/Z = (re, im) of one segment at omega > 0 given its load admittance.
 
     With c = cos(kappa), s = sin(kappa): Y = g (c Y_L + i g s)/(i s Y_L + g c),
-    the reciprocal of the segment impedance of MODEL.md 8.3.
+    the reciprocal of the segment impedance of MODEL.md 8.3, in real arithmetic.
     """
-    phi_re, phi_im, phi_abs2 = _womersley_factor(w_coef * sqrt_omega,
-                                                 inv_w_coef * inv_sqrt_omega)
+    phi_re, phi_im, phi_abs2 = _womersley_factor(w_coef * sqrt_omega, inv_w_coef / sqrt_omega)
     # kappa = omega l/(sqrt(A/(D rho)) phi) = (omega l/sqrt(A/(D rho))) conj(phi)/|phi|^2
     scale = omega * kappa_coef / phi_abs2
-    x = scale * phi_re
-    u = math.expm1(-scale * phi_im)
+    u = vecmath.expm1(-scale * phi_im)
     inv_e = 1.0 / (1.0 + u)
     cosh = 0.5 * (1.0 + u + inv_e)
     sinh = 0.5 * u * (1.0 + inv_e)
-    sin_x = math.sin(x)
-    cos_x = math.cos(x)
-    sin_k = complex(sin_x * cosh, cos_x * sinh)
-    cos_k = complex(cos_x * cosh, -sin_x * sinh)
-    g = complex(g_coef * phi_re, g_coef * phi_im)
-    i_sin = 1j * sin_k
-    num = g * (cos_k * y_load + g * i_sin)
-    den = i_sin * y_load + g * cos_k
-    return num * den.conjugate() / (den.real * den.real + den.imag * den.imag)
+    sin_x, cos_x = vecmath.sincos(scale * phi_re)
+    # i sin(kappa) = (is_re, is_im), cos(kappa) = (c_re, c_im), g = (g_re, g_im)
+    is_re, is_im = -cos_x * sinh, sin_x * cosh
+    c_re, c_im = cos_x * cosh, -sin_x * sinh
+    g_re, g_im = g_coef * phi_re, g_coef * phi_im
+    t_re = c_re * yl_re - c_im * yl_im + g_re * is_re - g_im * is_im
+    t_im = c_re * yl_im + c_im * yl_re + g_re * is_im + g_im * is_re
+    num_re, num_im = g_re * t_re - g_im * t_im, g_re * t_im + g_im * t_re
+    den_re = is_re * yl_re - is_im * yl_im + g_re * c_re - g_im * c_im
+    den_im = is_re * yl_im + is_im * yl_re + g_re * c_im + g_im * c_re
+    inv = 1.0 / (den_re * den_re + den_im * den_im)
+    return (num_re * den_re + num_im * den_im) * inv, (num_im * den_re - num_re * den_im) * inv
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _impedance_kernel(omega, w_coef, kappa_coef, g_coef, poiseuille, daughters, z_leaf):
     """Dimensional root input impedance [dyn s cm^-5] at each angular frequency.
 
-    For each frequency the nodes are swept bottom-up; the input admittance of a
-    node is computed from the load admittance of its daughters (their sum) or
-    of the terminal resistance.
+    The nodes are swept bottom-up; the input admittance of a node is computed
+    from the load admittance of its daughters (their sum) or of the terminal
+    resistance. The frequencies go in blocks of :data:`FREQUENCY_BLOCK`, the loop
+    over a block's frequencies innermost, which vectorises; at omega = 0 the
+    segments are Poiseuille resistances.
 
     Parameters
     ----------
@@ -423,26 +434,37 @@ def _impedance_kernel(omega, w_coef, kappa_coef, g_coef, poiseuille, daughters, 
         Terminal resistance at the leaves [dyn s cm^-5].
     """
     n = w_coef.size
-    inv_w_coef = 1.0 / w_coef
     z = np.empty(omega.size, dtype=np.complex128)
-    y = np.empty(n, dtype=np.complex128)
-    y_leaf = complex(1.0 / z_leaf, 0.0)
+    y_leaf = 1.0 / z_leaf
+    y_re = np.empty((n, FREQUENCY_BLOCK))
+    y_im = np.empty((n, FREQUENCY_BLOCK))
+    sqrt_omega = np.empty(FREQUENCY_BLOCK)
+    for start in range(0, omega.size, FREQUENCY_BLOCK):
+        size = min(FREQUENCY_BLOCK, omega.size - start)
+        for t in range(size):
+            sqrt_omega[t] = math.sqrt(omega[start + t])
+        for i in range(n):  # (omega = 0 gives NaN here, replaced below)
+            d1, d2 = daughters[i, 0], daughters[i, 1]
+            wc, kc, gc = w_coef[i], kappa_coef[i], g_coef[i]
+            inv_wc = 1.0 / wc
+            if d1 < 0:
+                for t in range(size):
+                    y_re[i, t], y_im[i, t] = _segment_admittance(
+                        omega[start + t], sqrt_omega[t], wc, inv_wc, kc, gc, y_leaf, 0.0)
+            else:
+                for t in range(size):
+                    y_re[i, t], y_im[i, t] = _segment_admittance(
+                        omega[start + t], sqrt_omega[t], wc, inv_wc, kc, gc,
+                        y_re[d1, t] + y_re[d2, t], y_im[d1, t] + y_im[d2, t])
+        for t in range(size):
+            z[start + t] = 1.0 / complex(y_re[n - 1, t], y_im[n - 1, t])
     for j in range(omega.size):
-        om = omega[j]
-        if om == 0.0:
+        if omega[j] == 0.0:  # Poiseuille resistances
             for i in range(n):
                 d1 = daughters[i, 0]
-                y_load = y_leaf if d1 < 0 else y[d1] + y[daughters[i, 1]]
-                y[i] = 1.0 / (poiseuille[i] + 1.0 / y_load)
-        else:
-            sqrt_om = math.sqrt(om)
-            inv_sqrt_om = 1.0 / sqrt_om
-            for i in range(n):
-                d1 = daughters[i, 0]
-                y_load = y_leaf if d1 < 0 else y[d1] + y[daughters[i, 1]]
-                y[i] = _segment_admittance(om, sqrt_om, inv_sqrt_om, w_coef[i], inv_w_coef[i],
-                                           kappa_coef[i], g_coef[i], y_load)
-        z[j] = 1.0 / y[n - 1]
+                y_load = y_leaf if d1 < 0 else y_re[d1, 0] + y_re[daughters[i, 1], 0]
+                y_re[i, 0] = 1.0 / (poiseuille[i] + 1.0 / y_load)
+            z[j] = 1.0 / y_re[n - 1, 0]
     return z
 
 
