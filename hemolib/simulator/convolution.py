@@ -88,13 +88,14 @@ def direct_memory(yrev, buf, j1):
 
 @njit(**_DOT)
 def head_memory(yrev, buf, j1, block):
-    """The head taps m = 1..B of :func:`direct_memory`."""
+    """The head taps m = 1..B of :func:`direct_memory` (all M - 1 taps if B >= M)."""
     m = yrev.size
     s = 0.0
-    if j1 < 0 or block < 0:  # never: see direct_memory
+    taps = min(block, m - 1)
+    first = m - 1 - taps
+    if j1 < 0 or first < 0:  # never: see direct_memory (otherwise the loads become gathers)
         return s
-    first = m - 1 - block
-    for t in range(block):
+    for t in range(taps):
         s += yrev[first + t] * buf[j1 + 1 + first + t]
     return s
 

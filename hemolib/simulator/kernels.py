@@ -25,6 +25,12 @@ a multi-field structure, so lean signatures keep the per-step cost down. The
 kernel reports failures through ``info`` = (status, step, vessel, node) and
 ``finfo`` = (value,) instead of raising, so that Python can raise a specific
 exception with a helpful message.
+
+numba's cache of a kernel is keyed on its own source file only: the compiled
+``run_cycle`` keeps the helpers it calls from :mod:`~hemolib.simulator.convolution`,
+:mod:`~hemolib.simulator.wall` and :mod:`~hemolib.simulator.clock` as they were
+when it was compiled, so a change there needs a change of this file (or
+``make clean``) to take effect.
 """
 
 from __future__ import annotations
