@@ -139,6 +139,7 @@ def _lw_step(u_old, u_new, half, scratch, node_geo, consts):
     inv2 = consts[3]
     cf = consts[4]
     n = u_old.shape[1]
+    violations = 0
     for i in range(n):
         a = u_old[0, i]
         q = u_old[1, i]
@@ -150,10 +151,13 @@ def _lw_step(u_old, u_new, half, scratch, node_geo, consts):
         scratch[1, i] = -cf * v
         # CFL margin without a square root: |u| + c <= h/k  <=>  d |d| >= c^2, d = h/k - |u|
         d = node_geo[1, i] - abs(v)
-        scratch[2, i] = d * abs(d) - f * root * inv_sa0 * inv2
-    for i in range(n):
-        if not scratch[2, i] >= 0.0:
-            return i
+        margin = d * abs(d) - f * root * inv_sa0 * inv2
+        scratch[2, i] = margin
+        violations += 0 if margin >= 0.0 else 1  # a count vectorises, a search does not
+    if violations:
+        for i in range(n):
+            if not scratch[2, i] >= 0.0:
+                return i
     for i in range(n - 1):
         th = node_geo[0, i]
         a = 0.5 * (u_old[0, i] + u_old[0, i + 1]) - 0.5 * th * (u_old[1, i + 1] - u_old[1, i])

@@ -10,6 +10,8 @@ L_r^2/(rho g) (9.66e-4 cm^5/dyn = 1.288 mL/mmHg).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..errors import ParameterError
@@ -41,5 +43,13 @@ def windkessel_admittance(rp: float, rd: float, ct: float, k: float, m: int) -> 
     """
     kappa1 = 1.0 / (1.0 + k * (rp + rd) / (rp * rd * ct))
     kappa2 = k / (rp * rd * ct)
-    zinv = np.exp(-2j * np.pi * np.arange(m) / m)
+    zinv = _unit_roots(m)
     return kappa1 * ((1.0 - zinv) / rp + kappa2) / (1.0 - kappa1 * zinv)
+
+
+@functools.lru_cache(maxsize=4)
+def _unit_roots(m: int) -> np.ndarray:
+    """exp(-2 pi i j/M), j = 0..M-1 (read-only; every outlet of every run shares them)."""
+    roots = np.exp(-2j * np.pi * np.arange(m) / m)
+    roots.setflags(write=False)
+    return roots
