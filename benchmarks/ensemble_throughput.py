@@ -11,24 +11,40 @@ same time, without the ensemble engine. On virtual machines whose two vCPUs
 do not deliver two cores' worth of compute this ceiling is well below 2, and
 the engine's scaling is best read as a fraction of it.
 
+``--against REV`` measures the speed-up over the code of git revision REV
+instead: that revision's ``hemolib`` is unpacked into a temporary folder and
+imported beside the working tree's, and both ``run_ensemble`` (and the working
+tree's without the warm-start chain, ``chain=False``) simulate the same design
+on ``--workers`` processes into fresh stores, interleaved ``--repeats`` times;
+printed are the median throughputs, their ratios and how far the outputs lie
+apart (the periodic test's measure on the stored P1 series relative to the
+cycle tolerance, and the largest relative difference of all stored series).
+
 Usage::
 
     python benchmarks/ensemble_throughput.py [--model windkessel] [--n 200]
+    python benchmarks/ensemble_throughput.py --against main [--model structured-tree] [--n 100]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import multiprocessing
+import subprocess
+import sys
+import tarfile
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from hemolib import parameter_space, simulate
+from hemolib import parameter_space, preset, simulate
 from hemolib.cli import DEMO_PARAMETERS
 from hemolib.ensemble import run_ensemble
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def plain_loop(model: str, params: np.ndarray) -> float:
@@ -50,11 +66,71 @@ def machine_ceiling(model: str, params: np.ndarray) -> float:
     return 2.0 * one / two
 
 
+def import_revision(rev: str, folder: Path):
+    """The ensemble module of the ``hemolib`` package of git revision ``rev`` (imported as
+    ``hemolib_<rev>``)."""
+    name = "hemolib_" + "".join(c if c.isalnum() else "_" for c in rev)
+    archive = folder / "hemolib.tar"
+    subprocess.run(["git", "-C", str(ROOT), "archive", "--output", str(archive), rev, "hemolib"],
+                   check=True)
+    with tarfile.open(archive) as tar:
+        tar.extractall(folder / "src", filter="data")
+    (folder / "src" / "hemolib").rename(folder / "src" / name)
+    sys.path.insert(0, str(folder / "src"))
+    return importlib.import_module(f"{name}.ensemble")
+
+
+def against(model: str, n: int, rev: str, workers: int, repeats: int) -> None:
+    """Throughput of the working tree's run_ensemble (with and without the chain) against
+    that of revision ``rev``, interleaved in this process."""
+    params = parameter_space(model).sample(n, seed=0)
+    with tempfile.TemporaryDirectory() as tmp:
+        old = import_revision(rev, Path(tmp))
+        old.simulate(model, DEMO_PARAMETERS[model])  # compile or load the kernels
+        simulate(model, DEMO_PARAMETERS[model])
+        runs = {f"{rev}": lambda store: old.run_ensemble(
+                    model, params, store=store, workers=workers, progress=False),
+                "chain=False": lambda store: run_ensemble(
+                    model, params, store=store, workers=workers, progress=False, chain=False),
+                "working tree": lambda store: run_ensemble(
+                    model, params, store=store, workers=workers, progress=False)}
+        rates = {name: [] for name in runs}
+        data = {}
+        for repeat in range(repeats):
+            for name, run in runs.items():
+                start = time.perf_counter()
+                data[name] = run(Path(tmp) / f"{repeat}-{len(rates[name])}-{name}")
+                rates[name].append(n / (time.perf_counter() - start))
+    base = np.median(rates[rev])
+    print(f"{model}, {n} samples, {workers} workers, medians of {repeats}:")
+    for name, values in rates.items():
+        print(f"  {name:13s} {np.median(values):6.2f} samples/s = {np.median(values) / base:4.2f}x "
+              f"{rev} (runs: " + ", ".join(f"{v:.2f}" for v in values) + ")")
+    tol = preset(model).cycle_tolerance
+    ref = data[rev]
+    for name in ("chain=False", "working tree"):
+        ds = data[name]
+        ok = ref.ok & ds.ok
+        change = np.sum((ds.pressure[ok, 0] - ref.pressure[ok, 0]) ** 2, axis=1) / tol
+        rel = max(float(np.max(np.abs(getattr(ds, q)[ok] - getattr(ref, q)[ok])
+                               / np.max(np.abs(getattr(ref, q)[ok])))) for q in ("pressure", "flow", "area"))
+        print(f"  {name} vs {rev}: same failures {bool(np.array_equal(ds.ok, ref.ok))} "
+              f"({int((~ds.ok).sum())} failed); P1 change / tolerance median {np.median(change):.2g}, "
+              f"max {change.max():.2g}; largest relative difference {rel:.1e}; mean cycles "
+              f"{ds.cycles[ok].mean():.2f} ({rev}: {ref.cycles[ok].mean():.2f})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="windkessel", choices=list(DEMO_PARAMETERS))
     parser.add_argument("--n", type=int, default=200, help="samples per run")
+    parser.add_argument("--against", metavar="REV", help="git revision to compare with")
+    parser.add_argument("--workers", type=int, default=2, help="workers (with --against)")
+    parser.add_argument("--repeats", type=int, default=3, help="repeats (with --against)")
     args = parser.parse_args()
+    if args.against:
+        against(args.model, args.n, args.against, args.workers, args.repeats)
+        return
     simulate(args.model, DEMO_PARAMETERS[args.model])  # compile or load the kernels
     params = parameter_space(args.model).sample(args.n, seed=0)
     rates = {}

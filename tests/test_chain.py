@@ -15,8 +15,9 @@ from hemolib.simulator.chain import chain_order, simulate_chain
 COARSE = coarse_windkessel()
 WK = {"k1": 1e7, "k2": -20.0, "k3": 1.2e5, "Rp1": 2.0, "Rp2": 3.0, "Rd1": 8.0, "Rd2": 12.0,
       "CT1": 0.3, "CT2": 0.5}
-# k3 up to 5e7 allowed, so that a stiff wall can break the CFL condition
-SPACE = parameter_space("windkessel", {"k3": (3e4, 5e7)})
+# k3 up to 1e9 allowed, so that a stiff wall (k3 = 3e6, within the chain's reach of WK) can
+# break the CFL condition
+SPACE = parameter_space("windkessel", {"k3": (3e4, 1e9)})
 
 
 def table(*rows: dict) -> np.ndarray:
@@ -30,19 +31,23 @@ def test_chain_order_is_the_greedy_nearest_neighbour_tour():
 
 
 def test_chain_with_a_failing_member():
-    """The member before the failure is its own warm-started run, the failure keeps its
+    """The member before the failure is its own run, the failure (warm, then cold) keeps its
     reason, and the chain goes on cold: the member after it is its own cold run."""
     first = WK
-    stiff = WK | {"k3": 5e7, "Rp1": 2.01}  # the chain visits it second (nearest to the first)
-    last = WK | {"Rp1": 9.5, "Rd1": 19.0, "Rd2": 19.0, "CT1": 1.1, "CT2": 1.1}
-    runs = list(simulate_chain("windkessel", table(first, last, stiff), SPACE, settings=COARSE))
+    stiff = WK | {"k3": 3e6, "Rp1": 2.01}  # the chain visits it second (nearest to the first)
+    last = WK | {"k3": 1e6, "Rp1": 5.0}
+    rows = table(first, last, stiff)
+    unit = SPACE.to_unit(rows)
+    assert np.linalg.norm(unit[2] - unit[0]) < chain.REACH
+    assert np.linalg.norm(unit[1] - unit[2]) < np.linalg.norm(unit[1] - unit[0]) < chain.REACH
+    runs = list(simulate_chain("windkessel", rows, SPACE, settings=COARSE))
     assert [i for i, _, _ in runs] == [0, 2, 1]
     (_, a, _), (_, failed, _), (_, c, _) = runs
     assert isinstance(failed, StabilityError) and "CFL condition violated" in str(failed)
     alone = simulate("windkessel", first, settings=COARSE, bounds=SPACE)
     np.testing.assert_array_equal(a.pressure, alone.pressure)
-    np.testing.assert_array_equal(c.pressure,
-                                  simulate("windkessel", last, settings=COARSE).pressure)
+    np.testing.assert_array_equal(
+        c.pressure, simulate("windkessel", last, settings=COARSE, bounds=SPACE).pressure)
     assert all(seconds > 0 for _, _, seconds in runs)
 
 
@@ -54,6 +59,15 @@ def test_members_after_a_success_are_warm_started_from_it():
     np.testing.assert_array_equal(runs[1][1].pressure, warm.pressure)
     assert runs[1][1].cycles == warm.cycles < simulate("windkessel", second,
                                                         settings=COARSE).cycles
+
+
+def test_a_member_beyond_reach_starts_cold():
+    far = WK | {"Rp1": 9.5, "Rd1": 19.0, "Rd2": 19.0, "CT1": 1.1, "CT2": 1.1}
+    unit = SPACE.to_unit(table(WK, far))
+    assert np.linalg.norm(unit[1] - unit[0]) > chain.REACH
+    runs = list(simulate_chain("windkessel", table(WK, far), SPACE, settings=COARSE))
+    np.testing.assert_array_equal(runs[1][1].pressure,
+                                  simulate("windkessel", far, settings=COARSE).pressure)
 
 
 def test_a_member_failing_warm_is_repeated_cold(monkeypatch):

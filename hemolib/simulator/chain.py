@@ -3,10 +3,10 @@
 :func:`simulate_chain` runs the rows of a parameter table in nearest-neighbour
 order (:func:`chain_order`, in the Legendre box of the parameter space, where
 every parameter's range has length 2) and warm-starts each run from the last
-converged one (:mod:`hemolib.simulator.warm`). A run that fails warm is
-repeated cold, so that a sample fails only where it fails on its own; after a
-failure the chain goes on cold from the next row. Results come back with the
-row index, in chain order.
+converged one (:mod:`hemolib.simulator.warm`) if that lies within
+:data:`REACH`; a run that fails warm is repeated cold, so that a sample fails
+only where it fails on its own, and after a failure the chain goes on cold from
+the next row. Results come back with the row index, in chain order.
 """
 
 from __future__ import annotations
@@ -20,6 +20,12 @@ from ..errors import HemolibError
 from ..parameters import ParameterSpace
 from .result import SimulationResult
 from .run import simulate
+
+REACH = 1.5
+"""Largest distance (Legendre box, every range of length 2) from which a chain warm-starts a
+run. Measured on the chains of Latin-hypercube chunks (200 Windkessel samples in chunks of 25,
+100 structured-tree samples in chunks of 13): within 1.5 a warm start needs 0.2-1 cycles fewer
+than the cold start; beyond, 0.1 fewer (Windkessel) and 0.3 more (structured tree)."""
 
 
 def chain_order(points: np.ndarray) -> np.ndarray:
@@ -65,8 +71,9 @@ def simulate_chain(model: str, rows: np.ndarray, space: ParameterSpace, *, chain
         coordinates of the chain's distances.
     chain : bool
         True: in :func:`chain_order`, each run warm-started from the last
-        converged one (a run failing warm repeated cold). False: in row order,
-        every run cold, as :func:`~hemolib.simulate` alone.
+        converged one if that lies within :data:`REACH` (a run failing warm
+        repeated cold). False: in row order, every run cold, as
+        :func:`~hemolib.simulate` alone.
     **options
         ``inflow``, ``settings``, ``network``, ... of :func:`~hemolib.simulate`.
 
@@ -80,19 +87,19 @@ def simulate_chain(model: str, rows: np.ndarray, space: ParameterSpace, *, chain
         Wall time spent on the row (both runs where it was repeated cold).
     """
     rows = np.asarray(rows, dtype=float)
-    order = np.arange(rows.shape[0])
-    if chain:
-        with np.errstate(invalid="ignore", divide="ignore"):  # rows the bounds check refuses
-            order = chain_order(space.to_unit(rows))
-    last = None
+    with np.errstate(invalid="ignore", divide="ignore"):  # rows the bounds check refuses
+        unit = space.to_unit(rows)
+    order = chain_order(unit) if chain else np.arange(rows.shape[0])
+    last, previous = None, -1
     for i in order:
         start = time.perf_counter()
         params = space.as_dict(rows[i])
-        outcome = _attempt(model, params, space, last, options)
-        if last is not None and isinstance(outcome, HemolibError):
+        near = last is not None and np.linalg.norm(unit[i] - unit[previous]) <= REACH
+        outcome = _attempt(model, params, space, last if near else None, options)
+        if near and isinstance(outcome, HemolibError):
             outcome = _attempt(model, params, space, None, options)
         ok = isinstance(outcome, SimulationResult) and outcome.converged
-        last = outcome if chain and ok else None
+        last, previous = (outcome, i) if chain and ok else (None, -1)
         yield int(i), outcome, time.perf_counter() - start
 
 
