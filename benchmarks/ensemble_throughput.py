@@ -15,9 +15,9 @@ the engine's scaling is best read as a fraction of it.
 instead: that revision's ``hemolib`` is unpacked into a temporary folder and
 imported beside the working tree's, and both ``run_ensemble`` (and the working
 tree's without the warm-start chain, ``chain=False``) simulate the same design
-on ``--workers`` processes into fresh stores, interleaved ``--repeats`` times;
-printed are the median throughputs, their ratios and how far the outputs lie
-apart (the periodic test's measure on the stored P1 series relative to the
+on ``--workers`` processes into fresh stores, one after the other in a rotating
+order, ``--repeats`` times; printed are the median throughputs, the median of
+the repeats' ratios and how far the outputs lie apart (the periodic test's measure on the stored P1 series relative to the
 cycle tolerance, and the largest relative difference of all stored series).
 
 Usage::
@@ -94,18 +94,20 @@ def against(model: str, n: int, rev: str, workers: int, repeats: int) -> None:
                     model, params, store=store, workers=workers, progress=False, chain=False),
                 "working tree": lambda store: run_ensemble(
                     model, params, store=store, workers=workers, progress=False)}
-        rates = {name: [] for name in runs}
+        names = list(runs)
+        rates = {name: [] for name in names}
         data = {}
-        for repeat in range(repeats):
-            for name, run in runs.items():
+        for repeat in range(repeats):  # the order rotates, so that a drift of the load cancels
+            for name in names[repeat % len(names):] + names[: repeat % len(names)]:
                 start = time.perf_counter()
-                data[name] = run(Path(tmp) / f"{repeat}-{len(rates[name])}-{name}")
+                data[name] = runs[name](Path(tmp) / f"{repeat}-{name}")
                 rates[name].append(n / (time.perf_counter() - start))
-    base = np.median(rates[rev])
-    print(f"{model}, {n} samples, {workers} workers, medians of {repeats}:")
+    print(f"{model}, {n} samples, {workers} workers, {repeats} repeats (median of the repeats' "
+          "ratios):")
     for name, values in rates.items():
-        print(f"  {name:13s} {np.median(values):6.2f} samples/s = {np.median(values) / base:4.2f}x "
-              f"{rev} (runs: " + ", ".join(f"{v:.2f}" for v in values) + ")")
+        ratios = np.array(values) / np.array(rates[rev])
+        print(f"  {name:13s} {np.median(values):6.2f} samples/s, {np.median(ratios):4.2f}x {rev} "
+              f"(repeats: " + ", ".join(f"{r:.2f}" for r in ratios) + ")")
     tol = preset(model).cycle_tolerance
     ref = data[rev]
     for name in ("chain=False", "working tree"):
@@ -126,7 +128,7 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=200, help="samples per run")
     parser.add_argument("--against", metavar="REV", help="git revision to compare with")
     parser.add_argument("--workers", type=int, default=2, help="workers (with --against)")
-    parser.add_argument("--repeats", type=int, default=3, help="repeats (with --against)")
+    parser.add_argument("--repeats", type=int, default=5, help="repeats (with --against)")
     args = parser.parse_args()
     if args.against:
         against(args.model, args.n, args.against, args.workers, args.repeats)

@@ -21,11 +21,14 @@ from ..parameters import ParameterSpace
 from .result import SimulationResult
 from .run import simulate
 
-REACH = 1.5
+REACH = 1.25
 """Largest distance (Legendre box, every range of length 2) from which a chain warm-starts a
-run. Measured on the chains of Latin-hypercube chunks (200 Windkessel samples in chunks of 25,
-100 structured-tree samples in chunks of 13): within 1.5 a warm start needs 0.2-1 cycles fewer
-than the cold start; beyond, 0.1 fewer (Windkessel) and 0.3 more (structured tree)."""
+run. From farther, the warm start's error lies in slowly contracting modes that the periodic
+test does not see: in chains of Latin-hypercube chunks of 50 (the first 500 samples of the
+Windkessel training design) 2 samples ended 3.6 times the tolerance from their cold starts
+with a reach of 1.5, none with 1.25 (the largest 0.59 times it); the structured tree's
+(400 samples) stayed below 0.52 times it with either. Cycles saved: 1-2 %; the neighbours of
+such designs lie far apart."""
 
 
 def chain_order(points: np.ndarray) -> np.ndarray:
