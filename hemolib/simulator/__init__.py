@@ -3,5 +3,7 @@
 from .result import CondensedResult, SimulationResult
 from .run import simulate
 from .settings import PRESETS, SolverSettings, preset
+from .warm import PeriodicState
 
-__all__ = ["CondensedResult", "PRESETS", "SimulationResult", "SolverSettings", "preset", "simulate"]
+__all__ = ["CondensedResult", "PRESETS", "PeriodicState", "SimulationResult", "SolverSettings",
+           "preset", "simulate"]

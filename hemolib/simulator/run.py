@@ -62,24 +62,20 @@ def simulate(model: str, params: Mapping[str, float], *,
         parameter space (see :func:`hemolib.parameter_space`); default the
         study's.
     warm_start : SimulationResult or PeriodicState, optional
-        Start from the periodic state of another simulation (its
-        :attr:`~SimulationResult.end_state`) moved by the lumped model's change
+        Start from another simulation's periodic state (its
+        :attr:`~SimulationResult.end_state`), moved by the lumped model's change
         between its parameters and these (:mod:`hemolib.simulator.warm`),
-        instead of from the lumped model's orbit; the cycles then run as the
-        second and later ones of a cold start (the structured trees'
-        convolution uses its memory from the first step). The state must belong
-        to the same model, network, inflow and settings; only the settings of
-        the approach to the periodic state (``cycle_tolerance``,
-        ``acceleration``, ...) may differ. At near parameters this needs fewer
-        cycles. The result is another path to the same periodic state and
-        passes the same periodic test: it agrees with the cold start's within
-        the periodicity tolerance, in the test's own measure (the sum over the
-        output instants of the squared difference of MPA inlet pressure), up
-        to what the test leaves of the distance to the exact orbit, which is
-        where the cycles contract slowly some times ``cycle_tolerance`` for
-        either start. ``cycles`` counts the cycles from the warm state. A warm
-        start from far parameters may fail where a cold start would not; start
-        cold then.
+        instead of from the lumped model's orbit; the cycles run as a cold
+        start's second and later ones. Only a state of the same model, network,
+        inflow and settings is accepted (the settings of the approach to the
+        periodic state, such as ``cycle_tolerance``, may differ). At near
+        parameters it needs fewer cycles. The result passes the same periodic
+        test and agrees with the cold start's within ``cycle_tolerance`` in the
+        test's measure (the squared differences of MPA inlet pressure summed
+        over the output instants), but where the cycles contract slowly, where
+        either start may end some times the tolerance from the exact orbit.
+        ``cycles`` counts the cycles from the warm state. From far parameters a
+        warm start may fail where a cold start would not.
 
     Returns
     -------
