@@ -34,6 +34,7 @@ benchmark: $(STAMP)
 	$(PY) benchmarks/convolution_speed.py
 	$(PY) benchmarks/tree_speed.py
 	$(PY) benchmarks/ensemble_throughput.py
+	$(PY) benchmarks/warm_start.py
 	$(PY) benchmarks/emulator_speed.py
 	$(PY) benchmarks/profile_speed.py
 	$(PY) benchmarks/coverage_speed.py
