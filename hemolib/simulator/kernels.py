@@ -16,13 +16,21 @@ Data layout (everything non-dimensional):
   per unit area);
 * ``flags`` = (steps per period M, steps per output, inlet kind
   [0 characteristic, 1 ghost flux], total-pressure junction [0/1], first step
-  using the outlet memory, partitioned convolution [0/1]).
+  using the outlet memory, partitioned convolution [0/1], profile [0/1]);
+* with the profile flag set, ``ticks[part]`` accumulates the processor cycles
+  (:func:`~hemolib.simulator.clock.tick`) spent in each ``PART_*`` of the steps.
 
 Helpers take and return scalars where they can: numba passes every array as
 a multi-field structure, so lean signatures keep the per-step cost down. The
 kernel reports failures through ``info`` = (status, step, vessel, node) and
 ``finfo`` = (value,) instead of raising, so that Python can raise a specific
 exception with a helpful message.
+
+numba's cache of a kernel is keyed on its own source file only: the compiled
+``run_cycle`` keeps the helpers it calls from :mod:`~hemolib.simulator.convolution`,
+:mod:`~hemolib.simulator.wall` and :mod:`~hemolib.simulator.clock` as they were
+when it was compiled, so a change there needs a change of this file (or
+``make clean``) to take effect.
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ import numpy as np
 from numba import njit
 
 from . import convolution as conv
+from .clock import tick
 from .wall import dpressure, dpressure_flux, pressure, pressure_flux, wave_speed
 
 OK = 0
@@ -45,6 +54,16 @@ NONFINITE = 6
 
 OUTLET_WINDKESSEL = 1
 OUTLET_TREE = 2
+
+PART_LAX_WENDROFF = 0
+PART_INLET = 1
+PART_JUNCTION = 2
+PART_OUTLET = 3
+PART_CONVOLUTION = 4
+PART_REST = 5
+"""Kernel parts of the profile: Lax-Wendroff steps, inlet, junction and outlet Newton
+solves, outlet convolution, and the rest (recording outputs, loop, set-up)."""
+N_PARTS = 6
 
 OUTLET_TOL = 1e-4
 """Outlet Newton tolerance on both the step and the residual (the reference's)."""
@@ -59,6 +78,14 @@ JUNCTION_STALL_TOL = 1e-8
 JUNCTION_MAXIT = 50
 
 _JIT = dict(cache=True, error_model="numpy")
+
+
+@njit(**_JIT)
+def _lap(ticks, part, start):
+    """Add the cycles since ``start`` to ``ticks[part]``; return the current count."""
+    now = tick()
+    ticks[part] += now - start
+    return now
 
 
 @njit(**_JIT)
@@ -112,6 +139,7 @@ def _lw_step(u_old, u_new, half, scratch, node_geo, consts):
     inv2 = consts[3]
     cf = consts[4]
     n = u_old.shape[1]
+    violations = 0
     for i in range(n):
         a = u_old[0, i]
         q = u_old[1, i]
@@ -123,10 +151,13 @@ def _lw_step(u_old, u_new, half, scratch, node_geo, consts):
         scratch[1, i] = -cf * v
         # CFL margin without a square root: |u| + c <= h/k  <=>  d |d| >= c^2, d = h/k - |u|
         d = node_geo[1, i] - abs(v)
-        scratch[2, i] = d * abs(d) - f * root * inv_sa0 * inv2
-    for i in range(n):
-        if not scratch[2, i] >= 0.0:
-            return i
+        margin = d * abs(d) - f * root * inv_sa0 * inv2
+        scratch[2, i] = margin
+        violations += 0 if margin >= 0.0 else 1  # a count vectorises, a search does not
+    if violations:
+        for i in range(n):
+            if not scratch[2, i] >= 0.0:
+                return i
     for i in range(n - 1):
         th = node_geo[0, i]
         a = 0.5 * (u_old[0, i] + u_old[0, i + 1]) - 0.5 * th * (u_old[1, i + 1] - u_old[1, i])
@@ -145,6 +176,36 @@ def _lw_step(u_old, u_new, half, scratch, node_geo, consts):
         u_new[1, i] = u_old[1, i] - th * (half[2, i] - half[2, i - 1]) \
             + 0.5 * k * (half[3, i] + half[3, i - 1])
     return -1
+
+
+@njit(**_JIT)
+def _solve_static_junction(jac, rhs):
+    """Solve jac x = rhs in place (x in rhs) for the Jacobian of a static-pressure junction.
+
+    With static pressure, flow conservation at level n+1/2 (row 0) and pressure
+    continuity at level n+1 (rows 4, 5) involve the ghost flows only, pressure
+    continuity at level n+1/2 (rows 2, 3) the ghost areas only; eliminating the
+    daughters' unknowns leaves one equation for each of the parent's. Takes
+    about a fifth of the time of the general elimination :func:`_solve` and
+    returns False where a pivot vanishes (supercritical flow).
+    """
+    n0, n1, n2 = jac[4, 0], -jac[4, 2], -jac[5, 4]  # dp_new/dQ_ghost of each slot
+    h0, h1, h2 = jac[2, 1], -jac[2, 3], -jac[3, 5]  # dp_half/dA_ghost
+    pivot_q = 0.5 * (1.0 - n0 / n1 - n0 / n2)
+    if pivot_q == 0.0 or n1 == 0.0 or n2 == 0.0 or h1 == 0.0 or h2 == 0.0:
+        return False
+    r0, r1, r2, r3, r4, r5 = rhs[0], rhs[1], rhs[2], rhs[3], rhs[4], rhs[5]
+    q0 = (r0 - 0.5 * (r4 / n1 + r5 / n2)) / pivot_q
+    q1 = (n0 * q0 - r4) / n1
+    q2 = (n0 * q0 - r5) / n2
+    pivot_a = jac[1, 1] + jac[1, 3] * h0 / h1 + jac[1, 5] * h0 / h2
+    if pivot_a == 0.0:
+        return False
+    a0 = (r1 - jac[1, 0] * q0 - jac[1, 2] * q1 - jac[1, 4] * q2
+          + jac[1, 3] * r2 / h1 + jac[1, 5] * r3 / h2) / pivot_a
+    rhs[0], rhs[2], rhs[4] = q0, q1, q2
+    rhs[1], rhs[3], rhs[5] = a0, (h0 * a0 - r2) / h1, (h0 * a0 - r3) / h2
+    return True
 
 
 @njit(**_JIT)
@@ -408,7 +469,7 @@ def _junction_newton(x, jd, consts, total, res, jac, dx, lev):
         it += 1
         for i in range(6):
             dx[i] = res[i]
-        if not _solve(jac, dx, 6):
+        if not (_solve(jac, dx, 6) if total else _solve_static_junction(jac, dx)):
             break
         evaluated = False
         step = 0.0
@@ -433,7 +494,7 @@ def _junction_newton(x, jd, consts, total, res, jac, dx, lev):
 @njit(**_JIT)
 def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vessel, out_kind, wk,
               y0, yrev, hspec, fdl, tail, acc, fft_rev, fft_tw, inflow, consts, flags, rec_nodes,
-              rec, info, finfo):
+              rec, info, finfo, ticks):
     """Advance the network by one period of M steps, from global step ``n0``.
 
     ``state`` (2, nodes) holds A and Q at step n0 on entry and at n0 + M on exit;
@@ -448,6 +509,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
     total = flags[3]
     mem_from = flags[4]
     partitioned = flags[5]
+    profile = flags[6]
+    t0 = tick() if profile else 0
     k = consts[0]
     u_old = state.copy()
     u_new = state.copy()
@@ -473,15 +536,21 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
     ghost = np.empty((n_junc, 3, 6))  # last three junction solutions, newest first
     n_out = out_vessel.size
     block = tail.shape[1]
+    if profile:
+        t0 = _lap(ticks, PART_REST, t0)
     if partitioned:
         for o in range(n_out):
             if out_kind[o] == OUTLET_TREE:
                 conv.rebuild_delay_line(hist[o], n0, fdl[o], m, fft_rev, fft_tw)
+        if profile:
+            t0 = _lap(ticks, PART_CONVOLUTION, t0)
     info[0] = OK
     for step in range(m):
         n = n0 + step
         info[1] = n
         bad = _lw_step(u_old, u_new, half, scratch, node_geo, consts)
+        if profile:
+            t0 = _lap(ticks, PART_LAX_WENDROFF, t0)
         if bad >= 0:
             v = node_vessel[bad]
             info[0] = CFL
@@ -513,6 +582,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
             a_in = u_old[0, 0] - geo[0, 0] * (half[1, 0] - ghost_flux)
         u_new[0, 0] = a_in
         u_new[1, 0] = q_in
+        if profile:
+            t0 = _lap(ticks, PART_INLET, t0)
         for jr in range(n_junc):
             _junction_data(junctions[jr], u_old, half, off, ncell, geo, jd, nodes)
             if step >= 3:  # quadratic extrapolation of the last three solutions
@@ -533,6 +604,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
                 ghost[jr, 2, i] = ghost[jr, 1, i]
                 ghost[jr, 1, i] = ghost[jr, 0, i]
                 ghost[jr, 0, i] = x[i]
+        if profile:
+            t0 = _lap(ticks, PART_JUNCTION, t0)
         j1 = (n + 1) % m
         for o in range(n_out):
             v = out_vessel[o]
@@ -557,6 +630,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
                         memory = k * (conv.head_memory(yrev[o], hist[o], j1, block) + tail[o, r])
                 elif n >= mem_from:
                     memory = k * conv.direct_memory(yrev[o], hist[o], j1)
+                if profile:
+                    t0 = _lap(ticks, PART_CONVOLUTION, t0)
                 a_out, q_out, p_out, lam = _outlet_tree(a_n, q_n, a_m, q_m, guess, th, f, sa0,
                                                         y0[o], memory, consts)
                 hist[o, j1] = p_out
@@ -572,6 +647,8 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
                 return
             u_new[0, node] = a_out
             u_new[1, node] = q_out
+            if profile:
+                t0 = _lap(ticks, PART_OUTLET, t0)
         u_old, u_new = u_new, u_old
         if (step + 1) % every == 0:
             j = (step + 1) // every - 1
@@ -587,4 +664,6 @@ def run_cycle(n0, state, hist, off, ncell, geo, node_vessel, junctions, out_vess
                 rec[0, r, j] = pr * consts[6]
                 rec[1, r, j] = u_old[1, node] * consts[7]
                 rec[2, r, j] = u_old[0, node] * consts[8]
+        if profile:
+            t0 = _lap(ticks, PART_REST, t0)
     state[:] = u_old
