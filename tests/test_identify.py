@@ -432,7 +432,7 @@ def test_flows_only_no_noise_every_parameter_fixed_reports_that_nothing_is_ident
     assert record["advice"][0].startswith("Measure P1 (MPA pressure)")
     assert "**Nothing is identifiable** from Q2+Q3" in page
     assert "- Measure P1 (MPA pressure): every design of the study has it" in page
-    assert "The PDE is checked at the values given: k1 = 1.585e+07" in page
+    assert f"The PDE is checked at the values given: k1 = {TRUTH['k1']:.4g}" in page
     assert "profiles_reduced.png is not drawn: every parameter is held" in page
     assert "![profiles](profiles.png)" in page and "**Calibrated**" not in page
 
@@ -454,13 +454,13 @@ def test_data_that_identify_every_parameter_need_no_held_values(synthetic, capsy
 def test_one_measured_column_calibrates_what_it_identifies(synthetic, capsys):
     code, out = synthetic(["A2"], "--noise", "A2=0.01cm^2", *FIX_ALL)
     printed = capsys.readouterr().out
-    assert code == 0 and "calibrated with Rp1 = 6.2" in printed
+    assert code == 0 and f"calibrated with Rp1 = {TRUTH['Rp1']:.4g}" in printed
     record, page = _report(out, {"fit.png", "profiles.png", "profiles_reduced.png"})
     assert record["outcome"] == "calibrated" and record["design"] == "A2"
     assert record["identifiable"] == ["k1", "k2", "k3"]
     assert set(record["held"]) == set(TRUTH) - {"k1", "k2", "k3"}
     assert list(record["fit_quality"]) == ["A2"] and record["emulator_check"]["consistent"]
-    assert "**Calibrated** with Rp1 = 6.2" in page and "![fit](fit.png)" in page
+    assert f"**Calibrated** with Rp1 = {TRUTH['Rp1']:.4g}" in page and "![fit](fit.png)" in page
 
 
 def test_a_pde_failing_at_the_estimate_is_reported_not_raised(synthetic, monkeypatch, capsys):
