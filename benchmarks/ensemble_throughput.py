@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from hemolib import parameter_space, preset, simulate
-from hemolib.cli import DEMO_PARAMETERS
+from hemolib.parameters import NOMINAL
 from hemolib.ensemble import run_ensemble
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,8 +86,8 @@ def against(model: str, n: int, rev: str, workers: int, repeats: int) -> None:
     params = parameter_space(model).sample(n, seed=0)
     with tempfile.TemporaryDirectory() as tmp:
         old = import_revision(rev, Path(tmp))
-        old.simulate(model, DEMO_PARAMETERS[model])  # compile or load the kernels
-        simulate(model, DEMO_PARAMETERS[model])
+        old.simulate(model, NOMINAL[model])  # compile or load the kernels
+        simulate(model, NOMINAL[model])
         runs = {f"{rev}": lambda store: old.run_ensemble(
                     model, params, store=store, workers=workers, progress=False),
                 "chain=False": lambda store: run_ensemble(
@@ -124,7 +124,7 @@ def against(model: str, n: int, rev: str, workers: int, repeats: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="windkessel", choices=list(DEMO_PARAMETERS))
+    parser.add_argument("--model", default="windkessel", choices=list(NOMINAL))
     parser.add_argument("--n", type=int, default=200, help="samples per run")
     parser.add_argument("--against", metavar="REV", help="git revision to compare with")
     parser.add_argument("--workers", type=int, default=2, help="workers (with --against)")
@@ -133,7 +133,7 @@ def main() -> None:
     if args.against:
         against(args.model, args.n, args.against, args.workers, args.repeats)
         return
-    simulate(args.model, DEMO_PARAMETERS[args.model])  # compile or load the kernels
+    simulate(args.model, NOMINAL[args.model])  # compile or load the kernels
     params = parameter_space(args.model).sample(args.n, seed=0)
     rates = {}
     with tempfile.TemporaryDirectory() as tmp:

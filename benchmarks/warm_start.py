@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 from hemolib import HemolibError, parameter_space, simulate
-from hemolib.cli import DEMO_PARAMETERS
+from hemolib.parameters import NOMINAL
 from hemolib.simulator.settings import preset
 
 STEP = 1e-3
@@ -128,7 +128,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats (median)")
     args = parser.parse_args()
     for model, n in (("windkessel", args.n_windkessel), ("structured-tree", args.n_tree)):
-        simulate(model, DEMO_PARAMETERS[model])  # compile or load the kernels
+        simulate(model, NOMINAL[model])  # compile or load the kernels
         for tol in TOLERANCES:
             r = measure(model, n, tol, args.repeats)
             print(f"{model}, cycle tolerance {r['tolerance']:g} ({r['base_points']} Jacobians, "

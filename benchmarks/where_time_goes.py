@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from performance_table import RESULTS, update_readme  # noqa: E402
 
 from hemolib import HemolibError, parameter_space, simulate  # noqa: E402
-from hemolib.cli import DEMO_PARAMETERS  # noqa: E402
+from hemolib.parameters import NOMINAL  # noqa: E402
 from hemolib.simulator.profiling import KERNEL_PARTS, PARTS, Profile, profiling  # noqa: E402
 
 MODELS = ("windkessel", "structured-tree")
@@ -48,7 +48,7 @@ MODELS = ("windkessel", "structured-tree")
 def profile_rows(model: str, rows: np.ndarray, kernel_parts: bool) -> tuple[Profile, float, int]:
     """Profile of simulating every row (failures included), its elapsed time [s] and the
     number of failed rows."""
-    simulate(model, DEMO_PARAMETERS[model])  # compile or load the kernels outside the profile
+    simulate(model, NOMINAL[model])  # compile or load the kernels outside the profile
     space = parameter_space(model)
     failed = 0
     start = time.perf_counter()

@@ -48,4 +48,5 @@ def __getattr__(name: str):
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    """The public names (:data:`__all__`) and the version, not the internals."""
+    return sorted(set(__all__) | {"__version__"})

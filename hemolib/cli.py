@@ -49,16 +49,9 @@ from pathlib import Path
 
 from .datasets import atomic_write_text
 from .errors import BoundsError, HemolibError, ParameterError
-from .parameters import MODELS, parameter_space, read_bounds, unit_text
+from .parameters import MODELS, NOMINAL, parameter_space, read_bounds, unit_text
 from .simulator import PRESETS, preset, simulate
 
-DEMO_PARAMETERS = {
-    "windkessel": {"k1": 1e7, "k2": -20.0, "k3": 1.2e5, "Rp1": 2.0, "Rp2": 2.0, "Rd1": 8.0,
-                   "Rd2": 8.0, "CT1": 0.3, "CT2": 0.3},
-    "structured-tree": {"k1": 1e7, "k2": -20.0, "k3": 3e5, "alpha": 0.82, "beta": 0.66,
-                        "lrr": 35.0, "rmin": 0.005},
-}
-"""Typical parameter sets inside the sampling bounds, used by ``demo``."""
 
 
 def _parameter_help() -> str:
@@ -125,11 +118,41 @@ def _summary(result) -> dict:
     }
 
 
+def _params_file(path: str) -> dict[str, float]:
+    """The parameters of a JSON file ``{"NAME": value, ...}`` (natural units).
+
+    Raises
+    ------
+    ParameterError
+        For a file that cannot be read, is not such an object, or holds a value that is
+        not a number.
+    """
+    try:
+        found = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ParameterError(f"--params {path}: cannot read a JSON object ({exc})") from None
+    if not isinstance(found, dict):
+        raise ParameterError(f'--params {path}: expected an object {{"NAME": value, ...}}')
+    bad = [n for n, v in found.items() if isinstance(v, bool) or not isinstance(v, (int, float))]
+    if bad:
+        raise ParameterError(f"--params {path}: {', '.join(map(str, bad))} not a number")
+    return {str(n): float(v) for n, v in found.items()}
+
+
+def simulation_parameters(model: str, params_file: str | None, items: list[str]) -> dict:
+    """The parameters ``simulate`` runs: the model's nominal set
+    (:data:`hemolib.parameters.NOMINAL`), updated
+    by the JSON file ``params_file`` and then by the ``NAME=VALUE`` items of ``--param``."""
+    given = _params_file(params_file) if params_file else {}
+    return dict(NOMINAL[model]) | given | _parse_params(items)
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     settings = preset(args.preset or args.model)
+    params = simulation_parameters(args.model, args.params, args.param)
     start = time.perf_counter()
     try:
-        result = simulate(args.model, _parse_params(args.param), inflow=args.inflow,
+        result = simulate(args.model, params, inflow=args.inflow,
                           settings=settings, check_bounds=not args.no_bounds,
                           network=args.network, bounds=_bounds(args))
     except BoundsError as exc:
@@ -137,7 +160,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - start
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    result.to_npz(out)
+    fmt = args.format or ("csv" if out.suffix.lower() == ".csv" else "npz")
+    if fmt == "csv":
+        result.to_csv(out)
+    else:
+        result.to_npz(out)
     summary = _summary(result) | {"seconds": round(elapsed, 3), "out": str(out)}
     print(json.dumps(summary, indent=2))
     return 0
@@ -263,10 +290,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     results, summaries = [], {}
     for model in MODELS:
         start = time.perf_counter()
-        result = simulate(model, DEMO_PARAMETERS[model])
+        result = simulate(model, NOMINAL[model])
         elapsed = time.perf_counter() - start
         results.append(result)
-        summaries[model] = _summary(result) | {"parameters": DEMO_PARAMETERS[model],
+        summaries[model] = _summary(result) | {"parameters": NOMINAL[model],
                                                "seconds": round(elapsed, 3)}
         low, high = summaries[model]["MPA_midpoint_pressure_mmHg"]
         print(f"{model:16s} {result.cycles:3d} cycles before the output cycle {elapsed:6.2f} s  "
@@ -286,11 +313,14 @@ def build_parser() -> argparse.ArgumentParser:
         "simulate", help="simulate one parameter set to periodic steady state",
         description="Simulate the MPA-LPA-RPA network to periodic steady state and write the "
                     "output cycle (t [s]; pressure [mmHg], flow [mL/s], area [cm^2] of shape "
-                    "(vessel, location, time); x [cm]) to an npz file.")
+                    "(vessel, location, time); x [cm]) to an npz file, or as a CSV table a "
+                    "spreadsheet reads. Parameters not given take the model's nominal values.")
     sim.add_argument("--model", choices=MODELS, required=True, help="outflow boundary condition")
+    sim.add_argument("--params", metavar="FILE.json",
+                     help='parameters {"NAME": value, ...} in natural units (the others nominal)')
     sim.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                     help="a parameter in natural units, repeated for each parameter. "
-                          + _parameter_help())
+                     help="a parameter in natural units, repeated; over --params and the "
+                          "nominal set. " + _parameter_help())
     sim.add_argument("--inflow", metavar="FILE",
                      help="MPA inflow over one period: a CSV file 't [s], Q1 [mL/s]' (or "
                           "L/min; its period becomes the simulation's), or a one-column text "
@@ -301,7 +331,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-bounds", action="store_true",
                      help="allow parameters outside the sampling bounds (--bounds, else the study's)")
     _add_setup_arguments(sim)
-    sim.add_argument("--out", required=True, metavar="FILE.npz", help="output file")
+    sim.add_argument("--out", required=True, metavar="FILE", help="output file (.npz or .csv)")
+    sim.add_argument("--format", choices=("npz", "csv"),
+                     help="npz arrays, or csv: t and one column per vessel, location and "
+                          "quantity with units in the header (default: by the suffix of --out)")
     sim.set_defaults(func=cmd_simulate, log_folder=_out_file_folder)
 
     ens = sub.add_parser(

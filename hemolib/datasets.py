@@ -80,6 +80,10 @@ class Dataset:
     def __len__(self) -> int:
         return int(self.params.shape[0])
 
+    def __repr__(self) -> str:
+        return (f"Dataset({self.model}, {len(self)} samples ({self.n_failed} failed), "
+                f"{len(self.param_names)} parameters, {self.t.size} instants per series)")
+
     @property
     def space(self) -> ParameterSpace:
         """The model's parameter space, with the sampling bounds of the manifest if it records

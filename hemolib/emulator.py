@@ -313,6 +313,11 @@ class EmulatorSet(Mapping):
     def __len__(self) -> int:
         return len(self._emulators)
 
+    def __repr__(self) -> str:
+        return (f"EmulatorSet({self.space.model}: {', '.join(self._emulators)}, "
+                f"{self._first.n_components} components, degree {self._first.degree}, "
+                f"{self.n_train} training samples)")
+
     def select(self, outputs: Sequence[str] | None = None) -> list[str]:
         """The names of ``outputs`` (default: every emulator), checked by :func:`check_outputs`."""
         names = list(outputs or self)

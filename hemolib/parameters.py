@@ -30,6 +30,16 @@ from .errors import BoundsError, ParameterError, SettingsError
 
 MODELS = ("windkessel", "structured-tree")
 
+NOMINAL = {
+    "windkessel": {"k1": 1e7, "k2": -20.0, "k3": 1.2e5, "Rp1": 2.0, "Rp2": 2.0, "Rd1": 8.0,
+                   "Rd2": 8.0, "CT1": 0.3, "CT2": 0.3},
+    "structured-tree": {"k1": 1e7, "k2": -20.0, "k3": 3e5, "alpha": 0.82, "beta": 0.66,
+                        "lrr": 35.0, "rmin": 0.005},
+}
+"""A typical parameter set of each model inside the study's bounds (natural units: k1, k3
+g cm^-1 s^-2, k2 cm^-1; Rp, Rd, CT non-dimensional; rmin cm): what ``simulate`` and ``demo``
+run when no parameter is given."""
+
 Bounds = Mapping[str, "tuple[float, float] | list[float]"]
 """Sampling bounds of some parameters: {name: (lower, upper)} in natural units."""
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hemolib import simulate
-from hemolib.cli import DEMO_PARAMETERS
+from hemolib.parameters import NOMINAL
 from hemolib.network import pulmonary_network
 from hemolib.simulator.acceleration import AndersonMixer
 from hemolib.simulator.grid import build_grid
@@ -62,8 +62,8 @@ def test_lumped_orbit_is_periodic_with_mean_pressure_set_by_resistance():
 def test_last_tested_output_cycle_saves_one_cycle():
     """With ``output_cycle="last-tested"`` the output is the cycle that passed the periodic
     test; the reference's extra cycle after it repeats it to within the test tolerance."""
-    tested = simulate("windkessel", DEMO_PARAMETERS["windkessel"])
-    extra = simulate("windkessel", DEMO_PARAMETERS["windkessel"],
+    tested = simulate("windkessel", NOMINAL["windkessel"])
+    extra = simulate("windkessel", NOMINAL["windkessel"],
                      settings=dataclasses.replace(preset("windkessel"), output_cycle="extra"))
     assert tested.settings.output_cycle == "last-tested"
     assert extra.cycles == tested.cycles + 1

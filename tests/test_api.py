@@ -39,3 +39,28 @@ def test_lazy_names_are_the_submodules_objects(name, module):
 def test_unknown_attribute():
     with pytest.raises(AttributeError, match="has no attribute 'fit_emulator'"):
         getattr(hemolib, "fit_emulator")
+
+
+def test_results_data_sets_and_emulators_print_in_one_line_without_arrays():
+    from hemolib.datasets import load_dataset
+    from hemolib.emulator import fit_emulators
+    from hemolib.parameters import NOMINAL
+    from hemolib.pipeline import DATA
+
+    result = hemolib.simulate("windkessel", NOMINAL["windkessel"])
+    assert repr(result) == (f"SimulationResult(windkessel, 9 parameters, {result.t.size} instants "
+                            f"over 0.9 s, 3 vessels, after {result.cycles} cycles, converged)")
+    test = load_dataset(DATA / "windkessel" / "test.npz")
+    assert repr(test) == (f"Dataset(windkessel, {len(test)} samples ({test.n_failed} failed), "
+                          "9 parameters, 32 instants per series)")
+    emulators = fit_emulators(test.subset(slice(0, 80)), ("P1", "Q2"), degree=1, n_components=2)
+    assert repr(emulators) == ("EmulatorSet(windkessel: P1, Q2, 2 components, degree 1, "
+                               f"{emulators.n_train} training samples)")
+    for text in (repr(result), repr(test), repr(emulators)):
+        assert "array" not in text and "\n" not in text
+
+
+def test_dir_shows_the_public_names_only():
+    assert dir(hemolib) == sorted(set(hemolib.__all__) | {"__version__"})
+    assert "importlib" not in dir(hemolib) and not [n for n in dir(hemolib) if n.startswith("_")
+                                                    and n != "__version__"]

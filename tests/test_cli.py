@@ -8,26 +8,78 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hemolib.cli import DEMO_PARAMETERS, main
+from hemolib.cli import main
+from hemolib.parameters import NOMINAL
 
 
 def test_simulate_writes_npz(tmp_path, capsys):
     out = tmp_path / "r.npz"
     args = ["simulate", "--model", "windkessel", "--out", str(out)]
-    for name, value in DEMO_PARAMETERS["windkessel"].items():
+    for name, value in NOMINAL["windkessel"].items():
         args += ["--param", f"{name}={value}"]
     assert main(args) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["converged"]
     with np.load(out) as data:
         assert data["pressure"].shape == (3, 3, 512)
-        assert list(data["param_names"]) == list(DEMO_PARAMETERS["windkessel"])
+        assert list(data["param_names"]) == list(NOMINAL["windkessel"])
 
 
 def test_simulate_reports_bad_input(tmp_path, capsys):
-    assert main(["simulate", "--model", "windkessel", "--param", "k1=1e7",
+    assert main(["simulate", "--model", "windkessel", "--param", "K1=1e7",
                  "--out", str(tmp_path / "r.npz")]) == 2
-    assert "missing: k2" in capsys.readouterr().err
+    assert "unknown: K1" in capsys.readouterr().err
+
+
+def test_simulate_without_parameters_runs_the_nominal_set_over_a_file_and_items(tmp_path, capsys):
+    """No --param: the nominal set; --params FILE.json over it; --param over both."""
+    out = tmp_path / "nominal.npz"
+    assert main(["simulate", "--model", "structured-tree", "--out", str(out)]) == 0
+    with np.load(out) as data:
+        assert dict(zip(data["param_names"], data["param_values"])) == NOMINAL["structured-tree"]
+    given = tmp_path / "given.json"
+    given.write_text(json.dumps({"k3": 2e5, "alpha": 0.8}))
+    out = tmp_path / "given.npz"
+    assert main(["simulate", "--model", "structured-tree", "--params", str(given),
+                 "--param", "alpha=0.85", "--out", str(out)]) == 0
+    with np.load(out) as data:
+        found = dict(zip(data["param_names"], data["param_values"]))
+    assert found == NOMINAL["structured-tree"] | {"k3": 2e5, "alpha": 0.85}
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("content, message", [
+    ("[1, 2]", 'expected an object {"NAME": value, ...}'),
+    ('{"k1": "stiff"}', "k1 not a number"),
+    ("{k1: 1}", "cannot read a JSON object"),
+])
+def test_simulate_refuses_a_bad_parameters_file(tmp_path, capsys, content, message):
+    given = tmp_path / "p.json"
+    given.write_text(content)
+    assert main(["simulate", "--model", "windkessel", "--params", str(given),
+                 "--out", str(tmp_path / "r.npz")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "r.npz").exists()
+
+
+def test_simulate_writes_csv_a_spreadsheet_reads(tmp_path, capsys):
+    """t and one column per vessel, location and quantity with units, the npz's values."""
+    assert main(["simulate", "--model", "windkessel", "--out", str(tmp_path / "r.npz")]) == 0
+    assert main(["simulate", "--model", "windkessel", "--out", str(tmp_path / "r.csv")]) == 0
+    assert main(["simulate", "--model", "windkessel", "--format", "csv",
+                 "--out", str(tmp_path / "r.txt")]) == 0
+    capsys.readouterr()
+    header = (tmp_path / "r.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "t [s]" and len(header) == 1 + 3 * 3 * 3
+    assert header[1:4] == ["MPA proximal pressure [mmHg]", "MPA proximal flow [mL/s]",
+                           "MPA proximal area [cm^2]"]
+    table = np.loadtxt(tmp_path / "r.csv", delimiter=",", skiprows=1)
+    assert (tmp_path / "r.txt").read_text() == (tmp_path / "r.csv").read_text()
+    with np.load(tmp_path / "r.npz") as data:
+        assert table.shape == (data["t"].size, 28)
+        np.testing.assert_allclose(table[:, 0], data["t"], rtol=1e-9)
+        midpoint_lpa_flow = header.index("LPA midpoint flow [mL/s]")
+        np.testing.assert_allclose(table[:, midpoint_lpa_flow], data["flow"][1, 1], rtol=1e-9)
 
 
 @pytest.mark.parametrize("items, message", [
@@ -46,7 +98,7 @@ def test_simulate_refuses_bad_param(tmp_path, capsys, items, message):
 
 def test_simulate_names_its_own_bounds_switch(tmp_path, capsys):
     args = ["simulate", "--model", "windkessel", "--out", str(tmp_path / "r.npz")]
-    for name, value in (DEMO_PARAMETERS["windkessel"] | {"CT1": 5.0}).items():
+    for name, value in (NOMINAL["windkessel"] | {"CT1": 5.0}).items():
         args += ["--param", f"{name}={value}"]
     assert main(args) == 2
     assert capsys.readouterr().err == (
@@ -64,7 +116,7 @@ def test_an_unexpected_failure_of_any_command_is_one_line_and_a_log(tmp_path, mo
 
     monkeypatch.setattr(hemolib.cli, "simulate", failing)
     args = ["simulate", "--model", "windkessel"]
-    for name, value in DEMO_PARAMETERS["windkessel"].items():
+    for name, value in NOMINAL["windkessel"].items():
         args += ["--param", f"{name}={value}"]
     assert main(args + ["--out", str(tmp_path / "r.npz")]) == 3
     log = tmp_path / "simulate.log"
@@ -98,7 +150,7 @@ def _setup_files(tmp_path):
 def test_simulate_with_a_network_and_bounds_files(tmp_path, capsys):
     network, options = _setup_files(tmp_path)
     args = ["simulate", "--model", "windkessel", "--out", str(tmp_path / "r.npz"), *options]
-    for name, value in (DEMO_PARAMETERS["windkessel"] | {"CT1": 5.0}).items():
+    for name, value in (NOMINAL["windkessel"] | {"CT1": 5.0}).items():
         args += ["--param", f"{name}={value}"]
     assert main(args) == 0  # CT1 = 5 is inside the bounds of the file
     with np.load(tmp_path / "r.npz") as data:

@@ -14,6 +14,10 @@ from .settings import SolverSettings
 from .warm import PeriodicState
 
 CONDENSED_SAMPLES = 32
+"""Samples per cycle of the condensed midpoint series the analysis uses."""
+
+UNITS = {"pressure": "mmHg", "flow": "mL/s", "area": "cm^2"}
+"""The output quantities and their units."""
 
 
 def condensed_slice(n: int) -> slice:
@@ -22,7 +26,6 @@ def condensed_slice(n: int) -> slice:
         raise SettingsError(f"{n} outputs per period cannot be condensed to "
                             f"{CONDENSED_SAMPLES} samples; use a multiple of 32")
     return slice(0, None, n // CONDENSED_SAMPLES)
-"""Samples per cycle of the condensed midpoint series the analysis uses."""
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,29 @@ class SimulationResult:
         s = condensed_slice(self.t.size)
         return CondensedResult(self.t[s], self.pressure[:, 1, s], self.flow[:, 1, s],
                                self.area[:, 1, s])
+
+    def __repr__(self) -> str:
+        state = "converged" if self.converged else "NOT converged"
+        return (f"SimulationResult({self.model}, {len(self.params)} parameters, "
+                f"{self.t.size} instants over {self.settings.period:g} s, "
+                f"{len(self.vessel_names)} vessels, after {self.cycles} cycles, {state})")
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """{header: (T,) series}: ``"t [s]"``, then per vessel, location and quantity, e.g.
+        ``"MPA midpoint pressure [mmHg]"``, ``"LPA distal flow [mL/s]"``."""
+        out = {"t [s]": self.t}
+        for v, vessel in enumerate(self.vessel_names):
+            for k, location in enumerate(self.locations):
+                for quantity, unit in UNITS.items():
+                    out[f"{vessel} {location} {quantity} [{unit}]"] = getattr(self, quantity)[v, k]
+        return out
+
+    def to_csv(self, path) -> None:
+        """Write the output cycle as a comma-separated table a spreadsheet reads: a header
+        of the :meth:`columns` (units in brackets) and one row per output instant."""
+        columns = self.columns()
+        np.savetxt(path, np.column_stack(list(columns.values())), delimiter=",",
+                   header=",".join(columns), comments="", fmt="%.10g")
 
     def to_npz(self, path) -> None:
         """Write the arrays (and the parameters as ``param_names``/``param_values``, the network
