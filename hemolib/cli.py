@@ -49,7 +49,7 @@ from pathlib import Path
 
 from .datasets import atomic_write_text
 from .errors import BoundsError, HemolibError, ParameterError
-from .parameters import MODELS, NOMINAL, parameter_space, read_bounds, unit_text
+from .parameters import MODELS, NOMINAL, parameter_space, read_bounds, read_params, unit_text
 from .simulator import PRESETS, preset, simulate
 
 
@@ -118,32 +118,11 @@ def _summary(result) -> dict:
     }
 
 
-def _params_file(path: str) -> dict[str, float]:
-    """The parameters of a JSON file ``{"NAME": value, ...}`` (natural units).
-
-    Raises
-    ------
-    ParameterError
-        For a file that cannot be read, is not such an object, or holds a value that is
-        not a number.
-    """
-    try:
-        found = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise ParameterError(f"--params {path}: cannot read a JSON object ({exc})") from None
-    if not isinstance(found, dict):
-        raise ParameterError(f'--params {path}: expected an object {{"NAME": value, ...}}')
-    bad = [n for n, v in found.items() if isinstance(v, bool) or not isinstance(v, (int, float))]
-    if bad:
-        raise ParameterError(f"--params {path}: {', '.join(map(str, bad))} not a number")
-    return {str(n): float(v) for n, v in found.items()}
-
-
 def simulation_parameters(model: str, params_file: str | None, items: list[str]) -> dict:
     """The parameters ``simulate`` runs: the model's nominal set
     (:data:`hemolib.parameters.NOMINAL`), updated
     by the JSON file ``params_file`` and then by the ``NAME=VALUE`` items of ``--param``."""
-    given = _params_file(params_file) if params_file else {}
+    given = read_params(params_file) if params_file else {}
     return dict(NOMINAL[model]) | given | _parse_params(items)
 
 

@@ -31,8 +31,9 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .datasets import atomic_write_text, parse_qoi
-from .measurements import CONVERSIONS, unit_factor
+from .measurements import unit_factor
 from .parameters import unit_text
+from .simulator.result import UNITS
 
 FIGURES = ("fit.png", "profiles.png", "profiles_reduced.png")
 """The figures a report may hold."""
@@ -81,7 +82,7 @@ def _noise_text(qoi: str, noise: Mapping) -> str:
     """``"Q2 5 % of its maximum"`` or ``"P1 2 mmHg"`` (hemolib's unit) of one noise level."""
     if noise["kind"] == "relative":
         return f"{qoi} {100 * noise['sd']:g} % of its maximum"
-    return f"{qoi} {noise['sd']:.3g} {next(iter(CONVERSIONS[parse_qoi(qoi)[0]]))}"
+    return f"{qoi} {noise['sd']:.3g} {UNITS[parse_qoi(qoi)[0]]}"
 
 
 def advice(measured: Sequence[str], noise: Mapping) -> list[str]:

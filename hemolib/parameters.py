@@ -380,6 +380,29 @@ def read_bounds(path: str | PathLike) -> dict[str, tuple[float, float]]:
     return {name: (float(lo), float(hi)) for name, (lo, hi) in data.items()}
 
 
+def read_params(path: str | PathLike) -> dict[str, float]:
+    """Read a parameter set from a JSON file ``{"k1": 2e7, ...}`` (natural units).
+
+    The names are checked against a model when simulated (:meth:`ParameterSpace.validate`).
+
+    Raises
+    ------
+    ParameterError
+        Naming the file if it cannot be read, is not JSON, or is not an object of
+        name -> number.
+    """
+    source = f"the parameters file {str(path)!r}"
+    data = read_json(path, source)
+    expected = 'an object of name -> value in natural units, e.g. {"k1": 2e7}'
+    if not isinstance(data, dict):
+        raise ParameterError(f"{source} must hold {expected}; got {type(data).__name__}")
+    bad = [name for name, value in data.items()
+           if isinstance(value, bool) or not isinstance(value, (int, float))]
+    if bad:
+        raise ParameterError(f"{source} must hold {expected}; {', '.join(bad)} not a number")
+    return {name: float(value) for name, value in data.items()}
+
+
 def read_json(path: str | PathLike, source: str):
     """The JSON content of a file of parameters or geometry.
 

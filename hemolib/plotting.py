@@ -7,10 +7,11 @@ from typing import Sequence
 import matplotlib.pyplot as plt
 import numpy as np
 
+from .simulator.result import UNITS as OUTPUT_UNITS
 from .simulator.result import SimulationResult
 
-UNITS = {"pressure": "mmHg", "flow": "mL/s", "area": "cm$^2$"}
-"""Units of the simulated series (:class:`~hemolib.simulator.result.SimulationResult`)."""
+UNITS = {quantity: unit.replace("^2", "$^2$") for quantity, unit in OUTPUT_UNITS.items()}
+"""Units of the simulated series (:data:`hemolib.simulator.result.UNITS`) as axis labels."""
 
 QUANTITIES = tuple((key, f"{key} [{unit}]") for key, unit in UNITS.items())
 

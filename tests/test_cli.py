@@ -49,9 +49,9 @@ def test_simulate_without_parameters_runs_the_nominal_set_over_a_file_and_items(
 
 
 @pytest.mark.parametrize("content, message", [
-    ("[1, 2]", 'expected an object {"NAME": value, ...}'),
+    ("[1, 2]", "must hold an object of name -> value in natural units"),
     ('{"k1": "stiff"}', "k1 not a number"),
-    ("{k1: 1}", "cannot read a JSON object"),
+    ("{k1: 1}", "is not valid JSON"),
 ])
 def test_simulate_refuses_a_bad_parameters_file(tmp_path, capsys, content, message):
     given = tmp_path / "p.json"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import dataclass, field
 
@@ -17,7 +18,7 @@ CONDENSED_SAMPLES = 32
 """Samples per cycle of the condensed midpoint series the analysis uses."""
 
 UNITS = {"pressure": "mmHg", "flow": "mL/s", "area": "cm^2"}
-"""The output quantities and their units."""
+"""The output quantities and their units (hemolib's units of every series)."""
 
 
 def condensed_slice(n: int) -> slice:
@@ -145,9 +146,13 @@ class SimulationResult:
     def to_csv(self, path) -> None:
         """Write the output cycle as a comma-separated table a spreadsheet reads: a header
         of the :meth:`columns` (units in brackets) and one row per output instant."""
+        from ..datasets import atomic_write_text
+
         columns = self.columns()
-        np.savetxt(path, np.column_stack(list(columns.values())), delimiter=",",
+        text = io.StringIO()
+        np.savetxt(text, np.column_stack(list(columns.values())), delimiter=",",
                    header=",".join(columns), comments="", fmt="%.10g")
+        atomic_write_text(path, text.getvalue())
 
     def to_npz(self, path) -> None:
         """Write the arrays (and the parameters as ``param_names``/``param_values``, the network
