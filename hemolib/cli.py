@@ -259,8 +259,6 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if result.confirmed and screen != list(result.identifiable):
         print(f"  the emulator screen called identifiable: {', '.join(screen) or 'none'}; "
               "the report shows the PDE's evidence")
-    if result.confirm_error:
-        print(f"warning: not confirmed with the PDE: {result.confirm_error}")
     if result.outcome == "none identifiable":
         print("nothing to calibrate: the report says which measurements could help")
     elif result.outcome == "calibrated":

@@ -29,10 +29,14 @@ area      cm^2     cm^2, mm^2, m^2
 Units match ignoring case and whitespace, with ``^2``, ``2`` and ``²`` alike
 (so for 3): ``cm2``, ``CM^2`` and ``cm²`` are all cm^2.
 
-Periodic resampling
+Samples as they are
 -------------------
 Time runs from the start of a cardiac cycle, so a sample at t lies at phase
-t mod T. :func:`periodic_fit` (:func:`periodic_smoother`) fits one truncated Fourier series by least
+t mod T. Measured samples are kept as they are, at their own times (one or
+several beats, any spacing, gaps): the likelihood maps the model to them
+(:meth:`Measurements.observation`, :mod:`hemolib.observation`). The inflow,
+the model's input, is resampled to the solver's steps: :func:`periodic_fit`
+(:func:`periodic_smoother`) fits one truncated Fourier series by least
 squares to all (phase, value) pairs and evaluates it at the model's instants:
 one cycle is resampled, several are averaged (and noise smoothed). It has K
 harmonics, the least of :data:`MAX_HARMONICS`, floor((n_c - 1)/2) and the
@@ -55,6 +59,7 @@ import numpy as np
 
 from .quantities import parse_qoi
 from .errors import MeasurementError
+from .observation import Column, Observation
 from .simulator.result import condensed_slice
 from .simulator.settings import SolverSettings
 
@@ -73,7 +78,10 @@ MEASURABLE = ("P1", "A1", "P2", "Q2", "A2", "P3", "Q3", "A3")
 """Quantities a measurements file may hold."""
 
 MIN_SAMPLES = 16
-"""Fewest samples per cardiac cycle accepted."""
+"""Fewest inflow samples per cardiac cycle accepted."""
+
+MIN_MEASURED = 2
+"""Fewest samples of a measured column accepted."""
 
 MAX_HARMONICS = 32
 """Most harmonics of the periodic fit (the study's inflow pulse to 5e-4 of its peak)."""
@@ -128,16 +136,12 @@ def analysis_instants(period: float, outputs_per_period: int = 512) -> np.ndarra
 
 @dataclass(frozen=True)
 class Measurements:
-    """Measured series, averaged over cycles and resampled to the model's instants.
+    """Measured samples of one file, at their own times.
 
     Attributes
     ----------
     period : float
         Cardiac period T [s].
-    instants : numpy.ndarray
-        (T,) instants into the cycle [s].
-    series : dict
-        {qoi: (T,) values} in mmHg, mL/s or cm^2, in the file's column order.
     noise : dict
         {qoi: ("absolute", sd in those units) or ("relative", sd / max abs(y))}, or empty.
     source : pathlib.Path
@@ -147,26 +151,20 @@ class Measurements:
     times : numpy.ndarray
         (n,) the file's sample times [s].
     samples : dict
-        {qoi: (n,) the file's values} in mmHg, mL/s or cm^2.
-    smoother : numpy.ndarray
-        (T, n) the resampling :func:`periodic_smoother`: ``series = smoother @ samples``.
+        {qoi: (n,) the file's values} in mmHg, mL/s or cm^2, in the file's column order.
     """
 
     period: float
-    instants: np.ndarray
-    series: dict[str, np.ndarray]
     noise: dict[str, tuple[str, float]]
     source: Path
     units: dict[str, str]
     times: np.ndarray
     samples: dict[str, np.ndarray]
-    smoother: np.ndarray
 
     @property
-    def noise_shape(self) -> np.ndarray:
-        """(T, T) S S^T: independent sample errors of standard deviation sd give the
-        resampled series the covariance sd^2 S S^T (S the :attr:`smoother`)."""
-        return self.smoother @ self.smoother.T
+    def outputs(self) -> tuple[str, ...]:
+        """The measured quantities, in the file's column order."""
+        return tuple(self.samples)
 
     def sd(self, qoi: str) -> float | None:
         """The noise standard deviation of one sample of ``qoi`` in its hemolib unit (a
@@ -176,19 +174,25 @@ class Measurements:
         kind, value = self.noise[qoi]
         return value if kind == "absolute" else value * float(np.max(np.abs(self.samples[qoi])))
 
+    def observation(self, instants: np.ndarray) -> Observation:
+        """The :class:`~hemolib.observation.Observation` of these samples from the model's
+        series at ``instants`` [s] (evenly spaced over the cycle, e.g. :func:`analysis_instants`)."""
+        columns = {q: Column(q, self.times, y) for q, y in self.samples.items()}
+        return Observation(self.period, np.asarray(instants, dtype=float), columns)
+
     def describe(self) -> dict:
-        """Plain data: source, period [s], number of instants, each series' file unit and range."""
+        """Plain data: source, period [s], number of samples, each column's file unit and range."""
         series = {qoi: {"file unit": self.units[qoi], "range": [float(y.min()), float(y.max())]}
-                  for qoi, y in self.series.items()}
+                  for qoi, y in self.samples.items()}
         noise = {qoi: {"kind": kind, "sd": sd} for qoi, (kind, sd) in self.noise.items()}
         return {"source": str(self.source), "period": self.period,
-                "instants": int(self.instants.size), "series": series, "noise": noise}
+                "samples": int(self.times.size), "series": series, "noise": noise}
 
 
-def read_measurements(path: str | PathLike, period: float, instants: np.ndarray | None = None,
+def read_measurements(path: str | PathLike, period: float,
                       noise: str | Sequence[str] | Mapping[str, str] | None = None
                       ) -> Measurements:
-    """Read measured waveforms from a CSV file (format, units, method: the module docstring).
+    """Read measured waveforms from a CSV file (format, units: the module docstring).
 
     Parameters
     ----------
@@ -196,28 +200,26 @@ def read_measurements(path: str | PathLike, period: float, instants: np.ndarray 
         The measurements file.
     period : float
         Cardiac period T [s], e.g. the inflow's (:func:`read_inflow`).
-    instants : array_like, optional
-        Instants into the cycle [s] to resample to; default :func:`analysis_instants`.
     noise : str or sequence of str, optional
         Noise standard deviations of measured columns, as :func:`parse_noise` reads them.
 
-    Raises :class:`MeasurementError` for a bad file or noise of a column it lacks.
+    Raises :class:`MeasurementError` for a bad file, fewer than :data:`MIN_MEASURED`
+    samples, samples that do not span whole periods, or noise of a column it lacks.
     """
     period = _period(period)
-    instants = analysis_instants(period) if instants is None else np.asarray(instants, dtype=float)
     columns, units, where = _read_table(path, MEASURABLE, MEASUREMENTS_EXAMPLE)
     names = [name for name in columns if name != "t"]
-    smoother = periodic_smoother(columns["t"], period, instants,
-                                 f"{where}, column{'s' * (len(names) > 1)} {', '.join(names)}")
+    if columns["t"].size < MIN_MEASURED:
+        raise MeasurementError(f"{where}: {columns['t'].size} sample; at least {MIN_MEASURED} "
+                               "are needed")
     _check_whole_cycles(columns["t"], period, where)
     levels = parse_noise(noise) if noise else {}
     unmeasured = [qoi for qoi in levels if qoi not in names]
     if unmeasured:
         raise MeasurementError(f"noise is given for {', '.join(unmeasured)}, which {where} does "
                                f"not measure; give noise only for {', '.join(names)}")
-    return Measurements(period, instants, {name: smoother @ columns[name] for name in names},
-                        levels, Path(path), units, columns["t"],
-                        {name: columns[name] for name in names}, smoother)
+    return Measurements(period, levels, Path(path), units, columns["t"],
+                        {name: columns[name] for name in names})
 
 
 def _check_whole_cycles(t: np.ndarray, period: float, where: str) -> None:

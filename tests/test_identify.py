@@ -22,7 +22,8 @@ from hemolib.identifiability import (THRESHOLD, EmulatorCovariance, ErrorModel, 
                                      profile_problem)
 from hemolib.workflow.identify import (FULL_FIT, held_values, identify, level_delta, measurement_noise,
                               resolve_setup)
-from hemolib.measurements import analysis_instants, periodic_smoother, read_measurements
+from hemolib.measurements import analysis_instants, read_measurements
+from hemolib.observation import Column, Observation
 from hemolib.parameters import parameter_space
 from hemolib.pipeline import DATA
 from hemolib.simulator import SimulationResult
@@ -31,27 +32,25 @@ from test_identifiability import linear
 PERIOD = 0.8
 
 
-def test_resampled_noise_has_the_covariance_of_its_smoother():
-    """Independent noise of sd 0.5 at 100 instants, resampled to the 32 analysis instants:
-    under sd^2 S S^T the squared Mahalanobis norm per instant averages 1 (chi2_32 / 32 over
-    400 replicates: sd 0.0125); taken as independent instants of variance sd^2 it is about
-    (2K + 1)/n = 0.65, intervals too wide by 1/sqrt(0.65)."""
-    t = np.arange(100) * PERIOD / 100
-    smoother = periodic_smoother(t, PERIOD, analysis_instants(PERIOD))
+def test_noise_of_the_samples_is_calibrated_at_the_instants():
+    """Independent noise of sd 0.5 at 100 samples of a beat: the compressed likelihood's
+    residual at the true series has a squared norm of chi2 with 32 degrees of freedom (mean
+    per degree 1 over 400 replicates: sd 0.0125)."""
+    observation = Observation(PERIOD, INSTANTS, {"P1": Column(
+        "P1", np.arange(100) * PERIOD / 100, np.zeros(100))})
     rng = np.random.default_rng(4)
-    resampled = (smoother @ rng.normal(0.0, 0.5, (100, 400))).T
-    blocks = [np.ones(32)]
-    for shape, expected in ((smoother @ smoother.T, 1.0), (None, 65 / 100)):
-        covariance = MeasurementNoise("absolute", {"P1": 0.5}, shape=shape).covariance(["P1"],
-                                                                                        blocks)
-        norms = np.sum(resampled * np.linalg.solve(covariance, resampled.T).T, axis=1) / 32
-        assert np.mean(norms) == pytest.approx(expected, abs=0.05)
+    norms = []
+    for noise in rng.normal(0.0, 0.5, (400, 100)):
+        noisy = dataclasses.replace(observation, columns={"P1": Column(
+            "P1", observation.columns["P1"].times, noise)})
+        data, whitening = noisy.weighted(np.full(100, 0.25), ("P1",))
+        norms.append(np.sum((whitening @ data) ** 2) / whitening.shape[0])
+    assert whitening.shape == (32, 32) and np.mean(norms) == pytest.approx(1.0, abs=0.05)
     # an emulator error as large as that measurement noise has a share of 1 (mean eigenvalue of
-    # the emulator covariance whitened by the measurement's variances, 0.65 sd^2 here)
-    shape = smoother @ smoother.T
-    emulator = EmulatorCovariance(("P1",), (32,), 0.25 * shape)
-    errors = ErrorModel(MeasurementNoise("absolute", {"P1": 0.5}, shape=shape), (emulator,))
-    assert errors.emulator_share(["P1"], blocks) == pytest.approx(1.0)
+    # the emulator covariance whitened by the measurement's variances)
+    emulator = EmulatorCovariance(("P1",), (32,), 0.25 * np.eye(32))
+    errors = ErrorModel(MeasurementNoise("absolute", {"P1": 0.5}), (emulator,))
+    assert errors.emulator_share(["P1"], [np.ones(32)]) == pytest.approx(1.0)
 
 
 def test_the_midpoint_series_of_a_simulation_at_any_instants():
@@ -78,13 +77,12 @@ def patient(tmp_path):
     return _write(tmp_path / "patient.csv", "t [s], P1 [mmHg], Q2 [L/min]\n" + "\n".join(rows))
 
 
-def test_measurement_noise_is_absolute_with_the_resampling_shape_or_the_study(patient):
+def test_measurement_noise_is_absolute_per_sample_or_the_study(patient):
     data = read_measurements(patient, PERIOD, noise=["P1=0.5mmHg", "Q2=10%"])
     noise = measurement_noise(data)
     assert noise.kind == "absolute"
     # 10 % of the largest |Q2| sample, 70 L/min = 1166.7 mL/s
     assert noise.sd == pytest.approx({"P1": 0.5, "Q2": 0.1 * 70 * 1000 / 60}, rel=1e-3)
-    np.testing.assert_allclose(noise.shape, data.smoother @ data.smoother.T)
     assert measurement_noise(read_measurements(patient, PERIOD)).kind == "study"
     with pytest.raises(MeasurementError, match="not for Q2"):
         measurement_noise(read_measurements(patient, PERIOD, noise="P1=0.5mmHg"))
@@ -520,18 +518,17 @@ def test_the_pde_decides_where_the_emulators_are_wrong(synthetic, monkeypatch, c
     assert "## The simulator's verdict" in page and "emulator screen" in page
 
 
-def test_noise_on_sparse_frames_leaves_the_answer_unconfirmed_and_says_why(synthetic, capsys):
-    """20 frames resolve 9 harmonics, fewer than the model's 32 instants: with a noise level
-    the measurement covariance alone is singular, so the PDE's likelihood cannot be formed;
-    the answer is the emulator screen's, and the report and the command line say so."""
+def test_noise_on_sparse_frames_is_confirmed_with_the_pde(synthetic, capsys):
+    """20 frames of one beat, fewer than the model's 32 instants: the samples' covariance is
+    full rank however few they are, so the PDE's likelihood whitens and confirms the answer
+    (it could not while the frames were resampled to the instants)."""
     code, out = synthetic(["P1"], "--noise", "P1=2%")
     printed = capsys.readouterr().out
-    assert code == 0 and "warning: not confirmed with the PDE: the measurement covariance" in printed
-    assert "(every parameter free, the emulator screen's)" in printed
+    assert code == 0 and "(every parameter free, confirmed with the PDE)" in printed
     record, page = _report(out, {"fit.png", "profiles.png"})
-    assert record["confirmation"]["confirmed"] == [] and "singular" in record["confirmation"]["error"]
-    assert all(not row["confirmed"] for row in record["parameters"])
-    assert "**Not confirmed with the PDE**: the measurement covariance alone is singular" in page
+    assert record["confirmation"]["confirmed"] == ["full"]
+    assert all(row["confirmed"] for row in record["parameters"])
+    assert "**Not confirmed with the PDE**" not in page
 
 
 def test_a_pde_failing_at_the_estimate_is_reported_not_raised(synthetic, monkeypatch, capsys):

@@ -1,4 +1,5 @@
-"""Measurements and inflow from CSV files: units, periodic resampling, period rules, bad input."""
+"""Measurements and inflow from CSV files: units, the inflow's periodic resampling, period
+rules, bad input."""
 
 from __future__ import annotations
 
@@ -58,10 +59,11 @@ def test_units_convert_by_their_definitions(tmp_path):
     path = write(tmp_path / "m.csv", "t [ms], " + ", ".join(factors), t * 1000,
                  *(y / f for f in factors.values()))
     m = read_measurements(path, T)
-    assert list(m.series) == ["P1", "P2", "P3", "Q2", "Q3", "A1", "A2", "A3"]
+    assert m.outputs == ("P1", "P2", "P3", "Q2", "Q3", "A1", "A2", "A3")
     assert m.units == {"t": "ms"} | {h[:2]: h[4:-1] for h in factors}
-    for qoi, series in m.series.items():
-        np.testing.assert_allclose(series, signal(analysis_instants(T)), rtol=1e-9, err_msg=qoi)
+    np.testing.assert_allclose(m.times, t, rtol=1e-12)
+    for qoi, samples in m.samples.items():
+        np.testing.assert_allclose(samples, y, rtol=1e-9, err_msg=qoi)
 
 
 @pytest.mark.parametrize("column, factor", [
@@ -72,30 +74,26 @@ def test_units_convert_by_their_definitions(tmp_path):
 def test_unit_spellings(tmp_path, column, factor):
     t = np.arange(16) * T / 16
     path = write(tmp_path / "m.csv", f"time [s],{column}", t, signal(t))
-    (series,) = read_measurements(path, T, instants=t).series.values()
+    (series,) = read_measurements(path, T).samples.values()
     np.testing.assert_allclose(series, signal(t) * factor, rtol=1e-9)
 
 
 @pytest.mark.parametrize("times", ["uniform", "uneven", "three cycles, offset"])
-def test_periodic_resampling_at_20_samples_per_cycle(tmp_path, times):
+def test_periodic_resampling_at_20_samples_per_cycle(times):
     rng = np.random.default_rng(4)
     t = {"uniform": np.arange(20) * T / 20,
          "uneven": (np.arange(20) + rng.uniform(-0.3, 0.3, 20)) * T / 20 + 0.01,
          "three cycles, offset": 0.37 * T + np.arange(60) * T / 20}[times]
-    path = write(tmp_path / "m.csv", "t [s], P1 [mmHg]", t, signal(t))
-    m = read_measurements(path, T)
-    error = np.max(np.abs(m.series["P1"] - signal(m.instants)))
-    assert error <= 1e-3 * signal_range()
+    s = analysis_instants(T)
+    assert np.max(np.abs(periodic_fit(t, signal(t), T, s) - signal(s))) <= 1e-3 * signal_range()
 
 
-def test_cycles_are_averaged(tmp_path):
+def test_cycles_are_averaged():
     rng = np.random.default_rng(7)
     t = np.arange(60) * T / 20
     y = signal(t) + rng.normal(0, 0.5, t.size)
-    one = read_measurements(write(tmp_path / "one.csv", "t [s], P1 [mmHg]", t[:20], y[:20]), T)
-    three = read_measurements(write(tmp_path / "three.csv", "t [s], P1 [mmHg]", t, y), T)
-    truth = signal(analysis_instants(T))
-    rms = [np.sqrt(np.mean((m.series["P1"] - truth) ** 2)) for m in (one, three)]
+    s = analysis_instants(T)
+    rms = [np.sqrt(np.mean((periodic_fit(t[:n], y[:n], T, s) - signal(s)) ** 2)) for n in (20, 60)]
     assert rms[1] < 0.75 * rms[0]
 
 
@@ -122,7 +120,7 @@ def test_noise_is_kept_with_the_series(tmp_path):
     m = read_measurements(path, T, noise="P1=2mmHg, Q2=5%")
     assert m.noise == {"P1": ("absolute", 2.0), "Q2": ("relative", 0.05)}
     summary = m.describe()
-    assert summary["period"] == T and summary["instants"] == 32
+    assert summary["period"] == T and summary["samples"] == 32
     assert summary["series"]["Q2"]["file unit"] == "mL/s"
     assert summary["noise"]["Q2"] == {"kind": "relative", "sd": 0.05}
     with pytest.raises(MeasurementError, match="noise is given for A3, which .*m.csv.* does not"):
@@ -179,11 +177,7 @@ MALFORMED = {  # case: (file text, fragments the message must contain)
                      ["line 4", "1 values for 2 columns"]),
     "time not increasing": (table("t [s], P1 [mmHg]", edits=SWAPPED),
                             ["line 6", "time 0.135 s does not follow 0.18 s", "sort the rows"]),
-    "fewer than 16 samples per cycle": (table("t [s], P1 [mmHg]", n=12),
-                                        ["column P1:", "12 samples per cycle of T = 0.9 s",
-                                         "at least 16"]),
-    "gap in the cycle": (table("t [s], P1 [mmHg]", n=40).rsplit("\n", 10)[0],
-                         ["no samples from 0.652", "gap of more than T/8"]),
+    "one sample": ("t [s], P1 [mmHg]\n0.1, 12\n", ["1 sample; at least 2"]),
     "negative area": (table("t [s], A2 [mm^2]", edits=[(9, "0.405, -3")]),
                       ["line 11, column A2", "area -0.03 cm^2 is negative", "'mm^2'"]),
     "zero pressure": (table("t [s], P1 [mmHg]", edits=[(4, "0.180, 0")]),
@@ -293,5 +287,11 @@ def test_samples_of_another_period_than_the_inflows_are_refused(tmp_path):
     assert read_measurements(path, 0.95).period == 0.95
 
 
-def test_noise_as_a_mapping_is_read_like_its_items():
-    assert parse_noise({"P1": "2mmHg", "Q2": "5%"}) == parse_noise("P1=2mmHg, Q2=5%")
+def test_sparse_uneven_frames_with_a_gap_are_read_as_they_are(tmp_path):
+    """8 uneven frames of one beat with a gap: kept at their own times (the observation model
+    maps the model to them)."""
+    t = np.array([0.0, 0.1, 0.18, 0.3, 0.41, 0.5, 0.72, 0.8])
+    path = write(tmp_path / "m.csv", "t [s], Q2 [mL/s]", t, signal(t))
+    m = read_measurements(path, T)
+    np.testing.assert_allclose(m.times, t)
+    np.testing.assert_allclose(m.samples["Q2"], signal(t), rtol=1e-11)

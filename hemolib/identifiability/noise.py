@@ -30,6 +30,7 @@ import scipy.linalg
 
 from ..emulator import EmulatorSet, training_mask
 from ..errors import IdentifiabilityError
+from ..observation import Observation
 from .likelihood import design_outputs
 
 NOISE_KINDS = ("study", "absolute", "relative")
@@ -48,16 +49,10 @@ class MeasurementNoise:
         maximum of |y| over the measured series.
     sd : float or mapping
         One value for every quantity, or {qoi: value}; unused for ``"study"``.
-    shape : numpy.ndarray, optional
-        (T, T) correlation shape C of every series: Cov(series) = variance x C
-        (default the identity: independent instants). Series resampled from
-        other sampling instants have C = S S^T
-        (:attr:`hemolib.measurements.Measurements.noise_shape`).
     """
 
     kind: str = "study"
     sd: float | Mapping[str, float] = 0.0
-    shape: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.kind not in NOISE_KINDS:
@@ -92,26 +87,14 @@ class MeasurementNoise:
         return np.concatenate(out)
 
     def covariance(self, outputs: Sequence[str], blocks: Sequence[np.ndarray]) -> np.ndarray:
-        """(n, n) covariance of the concatenated series ``blocks`` of ``outputs``: each block's
-        variance times :attr:`shape` (block diagonal; diagonal without a shape)."""
-        variances = self.variances(outputs, blocks)
-        if self.shape is None:
-            return np.diag(variances)
-        sizes = {np.asarray(block).size for block in blocks}
-        if sizes != {self.shape.shape[0]}:
-            raise IdentifiabilityError(f"the noise shape is {self.shape.shape[0]} x "
-                                       f"{self.shape.shape[0]}; the series have {sorted(sizes)} "
-                                       "instants")
-        starts = np.cumsum([0] + [np.asarray(b).size for b in blocks])[:-1]
-        return scipy.linalg.block_diag(*(variances[i] * self.shape for i in starts))
+        """(n, n) diagonal covariance of the concatenated series ``blocks`` of ``outputs``
+        (independent samples)."""
+        return np.diag(self.variances(outputs, blocks))
 
     def describe(self) -> dict:
         """Plain-data description (for summaries)."""
         sd = dict(self.sd) if isinstance(self.sd, Mapping) else self.sd
-        out = {"kind": self.kind, "sd": None if self.kind == "study" else sd}
-        if self.shape is not None:
-            out["shape"] = "resampled series: Cov = variance x S S^T"
-        return out
+        return {"kind": self.kind, "sd": None if self.kind == "study" else sd}
 
 
 @dataclass(frozen=True)
@@ -296,6 +279,24 @@ class ErrorModel:
         """(n, n) W = L^-1 with Sigma = L L^T, so that |W r|^2 = r^T Sigma^-1 r."""
         lower = np.linalg.cholesky(self.covariance(outputs, blocks))
         return scipy.linalg.solve_triangular(lower, np.eye(lower.shape[0]), lower=True)
+
+    def weighted(self, outputs: Sequence[str], data) -> tuple[np.ndarray, np.ndarray]:
+        """(y, W) of a :class:`~hemolib.identifiability.Problem` of ``outputs``.
+
+        ``data`` is {qoi: series at the analysis instants} (y their concatenation,
+        W :meth:`whitening`) or an :class:`~hemolib.observation.Observation` of
+        samples at their own times: y and W its exact compressed likelihood
+        (:meth:`~hemolib.observation.Observation.weighted`) with the measurement
+        variances of the raw samples, the emulator covariance mapped to the
+        samples and the interpolation error.
+        """
+        outputs = tuple(outputs)
+        if isinstance(data, Observation):
+            samples = data.samples(outputs)
+            return data.weighted(self.measurement.variances(outputs, samples), outputs,
+                                 self.emulator_block(outputs))
+        blocks = [np.asarray(data[q], dtype=float) for q in outputs]
+        return np.concatenate(blocks), self.whitening(outputs, blocks)
 
     def emulator_share(self, outputs: Sequence[str], blocks: Sequence[np.ndarray]) -> float:
         """Mean eigenvalue of the emulator covariance whitened by the measurement covariance

@@ -179,7 +179,8 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
     emulators : EmulatorSet
         Emulators of every output of the designs.
     datasets : dict
-        {key: {qoi: (32,) series}} data sets.
+        {key: data set}: {qoi: (32,) series at the analysis instants}, or an
+        :class:`~hemolib.observation.Observation` of samples at their own times.
     designs : sequence of str
         Keys of :data:`DESIGNS`, or QoI names joined by ``+`` (e.g. ``"P1+A3"``).
     subsets : dict, optional
@@ -269,10 +270,9 @@ class _StudyPlan:
                 else:
                     model, error_model = refined.design(emulators), refined.errors(errors.measurement)
                     extra = (refined.start,)
-                blocks = [np.asarray(data[q], dtype=float) for q in model.outputs]
-                self.bases[key, design] = base = make_problem(
-                    model, np.concatenate(blocks), model.block_sizes,
-                    whitening=error_model.whitening(model.outputs, blocks))
+                values, whitening = error_model.weighted(model.outputs, data)
+                self.bases[key, design] = base = make_problem(model, values, model.block_sizes,
+                                                              whitening=whitening)
                 self.described[key, design] = error_model.describe()
                 extra += (self.truths[key],) if self.start_at_truth else ()
                 self.fits[key, design] = fit_mle(base, n_starts=n_starts, seed=seed,
@@ -347,7 +347,7 @@ class _StudyPlan:
 def run_study(emulators: EmulatorSet, data: dict, designs: Sequence[str] = ("D1", "D2", "D3"),
               subsets: dict | None = None, truth: np.ndarray | None = None,
               **options) -> list[StudyResult]:
-    """:func:`run_studies` for one data set ``data`` ({qoi: (32,) series}).
+    """:func:`run_studies` for one data set ``data`` ({qoi: (32,) series} or an Observation).
 
     Parameters
     ----------

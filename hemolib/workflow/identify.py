@@ -9,15 +9,17 @@ one call:
    period, network and bounds (the study's shipped ensembles, ones the caller
    names, or ensembles simulated on demand and cached,
    :func:`hemolib.ensemble_cache.cached_ensembles`); every parameter is
-   profiled over its whole bounds with the error-aware likelihood: the
-   measurement noise (resampled to the analysis instants, so with its
-   correlation) plus the emulators' own error covariance estimated on held-out
-   simulations (:mod:`hemolib.identifiability.noise`).
+   profiled over its whole bounds with the error-aware likelihood of the
+   samples at their own times (:mod:`hemolib.observation`): the measurement
+   noise, plus the emulators' own error covariance estimated on held-out
+   simulations (:mod:`hemolib.identifiability.noise`) mapped to the samples,
+   plus the error of that map (the model's series hold 32 instants per cycle),
+   estimated from full-resolution simulations.
    **The emulator finds, the simulator decides**: each class and interval end
    is then confirmed with the PDE itself
    (:func:`~hemolib.identifiability.confirm.confirm`), whose likelihood has
-   the measurement noise alone; the confirmed answer is the result's, the
-   emulator screen's beside it.
+   the measurement noise and the map's error alone; the confirmed answer is
+   the result's, the emulator screen's beside it.
 2. **What are the identifiable ones?** The non-identifiable parameters are
    held at values the caller gives (``fixed``; or ``"full-fit"``, the study's
    choice of the full fit's values), and the others are profiled again: their
@@ -53,6 +55,7 @@ from ..datasets import load_dataset
 from ..errors import HemolibError, MeasurementError, ParameterError
 from ..identifiability.intervals import level_delta
 from ..measurements import Measurements, analysis_instants, check_period, read_measurements
+from ..observation import Observation
 from ..network import Network
 from ..parameters import ParameterSpace, check_model, parameter_space
 from ..simulator import SimulationResult, preset, simulate
@@ -83,7 +86,10 @@ class Identification:
     model : str
         The outflow model.
     measurements : Measurements
-        The data, resampled to the analysis instants.
+        The data, samples at their own times.
+    observation : Observation
+        The samples and the map from the model's series to them, with the
+        interpolation errors it was given.
     design : str
         The measured quantities joined by ``+`` (e.g. ``"P1+Q2+Q3"``).
     space : ParameterSpace
@@ -128,9 +134,6 @@ class Identification:
         {"full" | "reduced": Confirmation}: the PDE's answer of each step
         (:func:`~hemolib.identifiability.confirm.confirm`); empty without
         confirmation.
-    confirm_error : str or None
-        Why the PDE could not confirm (e.g. a singular measurement covariance);
-        None when it did or was not asked to.
     screen_intervals : dict
         The emulator screen's intervals, as ``intervals`` (which hold the PDE's
         where confirmed).
@@ -138,6 +141,7 @@ class Identification:
 
     model: str
     measurements: Measurements
+    observation: Observation
     design: str
     space: ParameterSpace
     levels: tuple[float, ...]
@@ -156,7 +160,6 @@ class Identification:
     setup: dict = field(default_factory=dict)
     simulation_error: dict | None = None
     confirmed: dict = field(default_factory=dict)
-    confirm_error: str | None = None
     screen_intervals: dict = field(default_factory=dict)
 
     def classes(self, step: str = "full") -> dict[str, str]:
@@ -267,13 +270,13 @@ def resolve_setup(model: str, inflow=None, network=None, bounds=None) -> Setup:
 
 
 def measurement_noise(data: Measurements):
-    """The measurement part of the likelihood of ``data``.
+    """The measurement part of the likelihood of ``data``'s samples.
 
     With a noise level for every measured column: absolute standard
-    deviations (a relative level times the column's largest abs(sample)) and the
-    correlation the resampling gives (:attr:`Measurements.noise_shape`).
-    Without any: the study's weights (sigma^2 = each series' mean), whose
-    intervals depend on the units and are not calibrated.
+    deviations of the independent samples (a relative level times the
+    column's largest abs(sample)). Without any: the study's weights (sigma^2 =
+    each column's mean), whose intervals depend on the units and are not
+    calibrated.
 
     Raises
     ------
@@ -284,14 +287,38 @@ def measurement_noise(data: Measurements):
 
     if not data.noise:
         return MeasurementNoise("study")
-    missing = [q for q in data.series if q not in data.noise]
+    missing = [q for q in data.outputs if q not in data.noise]
     if missing:
         raise MeasurementError(f"{data.source}: noise is given for {', '.join(data.noise)} but not "
                                f"for {', '.join(missing)}; give a standard deviation for every "
                                "measured column (e.g. --noise Q2=5%), or none for the study's "
                                "weights")
-    return MeasurementNoise("absolute", {q: data.sd(q) for q in data.series},
-                            shape=data.noise_shape)
+    return MeasurementNoise("absolute", {q: data.sd(q) for q in data.outputs})
+
+
+INTERPOLATION_RUNS = 8
+"""Full-resolution simulations that estimate the observation's interpolation error."""
+
+
+def observation_of(setup: Setup, data: Measurements, validation) -> Observation:
+    """The observation of ``data`` from the model's analysis instants, with the interpolation
+    error of :data:`INTERPOLATION_RUNS` full-resolution simulations at the first successful
+    held-out samples of ``validation`` (those the PDE cannot simulate are skipped)."""
+    from ..observation import interpolation_errors
+
+    observation = data.observation(analysis_instants(setup.settings.period,
+                                                     setup.settings.outputs_per_period))
+    runs = []
+    for params in validation.params[validation.ok]:
+        if len(runs) == INTERPOLATION_RUNS:
+            break
+        try:
+            runs.append(simulate(setup.model, setup.space.as_dict(params), inflow=setup.samples,
+                                 settings=setup.settings, network=setup.network,
+                                 bounds=setup.space))
+        except HemolibError:
+            continue
+    return observation.with_errors(interpolation_errors(observation, runs)) if runs else observation
 
 
 def check_fixed(fixed, space: ParameterSpace) -> dict[str, float]:
@@ -420,7 +447,7 @@ def check_at_estimate(setup: Setup, estimate: Mapping[str, float], data: Measure
                               settings=setup.settings, network=setup.network, bounds=setup.space)
     except HemolibError as exc:
         return None, None, None, {"type": type(exc).__name__, "message": str(exc)}
-    outputs = tuple(data.series)
+    outputs = data.outputs
     natural = np.array([estimate[name] for name in setup.space.names])
     emulated = emulators.predict(natural[None], outputs)
     instants = condensed_slice(simulation.t.size)  # the emulated series' instants
@@ -463,22 +490,15 @@ def pde_design(setup: Setup, outputs: Sequence[str], cache: str | os.PathLike | 
                            network=setup.network, bounds=setup.space, cache=cache)
 
 
-def confirm_step(result, design, data: Measurements, levels: Sequence[float], **options):
-    """The PDE's confirmation of one step's emulator profiles, with the measurement noise
-    alone: (Confirmation, None), or (None, why) when the measurement covariance cannot be
-    whitened (it is singular: fewer harmonics resolved than the model's instants)."""
+def confirm_step(result, design, observation: Observation, noise, levels: Sequence[float],
+                 **options):
+    """The PDE's confirmation of one step's emulator profiles, with the likelihood of the
+    measurement ``noise`` and the interpolation error alone (no emulator error)."""
     from ..identifiability import ErrorModel
     from ..identifiability.confirm import confirm
 
-    outputs = tuple(data.series)
-    blocks = [np.asarray(data.series[q], dtype=float) for q in outputs]
-    try:
-        whitening = ErrorModel(measurement_noise(data)).whitening(outputs, blocks)
-    except np.linalg.LinAlgError:
-        return None, ("the measurement covariance alone is singular (the samples resolve fewer "
-                      "harmonics than the model's instants), so the PDE's likelihood cannot be "
-                      "whitened; the answer is the emulator screen's")
-    return confirm(result, design, np.concatenate(blocks), whitening, levels, **options), None
+    data, whitening = ErrorModel(noise).weighted(observation.outputs, observation)
+    return confirm(result, design, data, whitening, levels, **options)
 
 
 def identify(model: str, measurements: str | os.PathLike | Measurements, *,
@@ -568,10 +588,9 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
         check_period(measurements.period, setup.settings.period)
         data = measurements
     else:
-        data = read_measurements(measurements, setup.settings.period,
-                                 analysis_instants(setup.settings.period,
-                                                   setup.settings.outputs_per_period), noise)
-    outputs = tuple(data.series)
+        data = read_measurements(measurements, setup.settings.period, noise)
+    noise = measurement_noise(data)
+    outputs = data.outputs
     train, validation = setup.ensembles(ensembles, cache, workers=workers, progress=progress,
                                         executor=executor)
     digest = train.manifest.get("sha256")
@@ -579,20 +598,19 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
         Path(cache) / "emulators", {"train_sha256": digest, "n_train": len(train),
                                     "outputs": list(outputs)},  # fitted once, then loaded
         lambda: fit_emulators(train, outputs)))
-    errors = ErrorModel(measurement_noise(data),
-                        (held_out_covariance(emulators, validation, outputs),))
+    errors = ErrorModel(noise, (held_out_covariance(emulators, validation, outputs),))
+    observation = observation_of(setup, data, validation)
     design = "+".join(outputs)
     common = dict(designs=(design,), errors=errors, options=options, n_starts=n_starts, seed=seed,
                   executor=executor, progress=progress)
-    (full,) = run_study(emulators, data.series, subsets={"all free": ()}, **common)
+    (full,) = run_study(emulators, observation, subsets={"all free": ()}, **common)
     space = emulators.space
     screen = {"full": _intervals(full, space, levels, options)}
-    confirmed, confirm_error = {}, None
+    confirmed = {}
     design_pde = pde_design(setup, outputs, Path(cache) / "pde_runs") if confirm else None
     checks = dict(seed=seed, executor=executor, progress=progress)
     if confirm:
-        found, confirm_error = confirm_step(full, design_pde, data, levels, **checks)
-        confirmed.update({"full": found} if found is not None else {})
+        confirmed["full"] = confirm_step(full, design_pde, observation, noise, levels, **checks)
     classes = (confirmed["full"].classes(space.names) if "full" in confirmed else
                {space.names[i]: p.interval.classification for i, p in full.profiles.items()})
     non_identifiable = [name for name, c in classes.items() if c != "identifiable"]
@@ -600,11 +618,12 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     held, source, needs = held_values(fixed, non_identifiable, full_theta, space)
     reduced = None
     if held:
-        (reduced,) = run_study(emulators, data.series, subsets={"reduced": tuple(held)},
+        (reduced,) = run_study(emulators, observation, subsets={"reduced": tuple(held)},
                                fixed_at=held, **common)
         screen["reduced"] = _intervals(reduced, space, levels, options)
         if "full" in confirmed:
-            confirmed["reduced"] = confirm_step(reduced, design_pde, data, levels, **checks)[0]
+            confirmed["reduced"] = confirm_step(reduced, design_pde, observation, noise, levels,
+                                                **checks)
     last = "reduced" if reduced is not None else "full"
     theta = confirmed[last].theta if last in confirmed else (reduced or full).fit.theta
     estimate = space.as_dict(space.from_theta(theta))
@@ -614,9 +633,8 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
                         else found) for step, found in screen.items()}
     given = tuple(fixed) if isinstance(fixed, Mapping) else ()
     return Identification(
-        model, data, design, space, levels, full, reduced, held, source, needs, given, intervals,
-        estimate, simulation, quality, check, errors.describe(),
+        model, data, observation, design, space, levels, full, reduced, held, source, needs,
+        given, intervals, estimate, simulation, quality, check, errors.describe(),
         setup.describe() | {"train_sha256": train.manifest.get("sha256"),
                             "validation_sha256": validation.manifest.get("sha256")},
-        simulation_error=failure, confirmed=confirmed, confirm_error=confirm_error,
-        screen_intervals=screen)
+        simulation_error=failure, confirmed=confirmed, screen_intervals=screen)

@@ -172,7 +172,7 @@ def summary(result) -> dict:
         "advice": (advice(list(measurements["series"]), measurements["noise"])
                    if result.outcome == "none identifiable" else []),
         "parameters": _parameter_rows(result),
-        "confirmation": {"confirmed": sorted(result.confirmed), "error": result.confirm_error,
+        "confirmation": {"confirmed": sorted(result.confirmed),
                          "screen_identifiable": [n for n, c in result.screen_classes().items()
                                                  if c == "identifiable"],
                          "simulations": sum(c.simulations for c in result.confirmed.values())},
@@ -355,8 +355,8 @@ def _verdict_lines(record: dict) -> list[str]:
     did."""
     confirmation = record["confirmation"]
     if not confirmation["confirmed"]:
-        reason = confirmation["error"] or "not asked for (`confirm=False`)"
-        return ["## The simulator's verdict", "", f"**Not confirmed with the PDE**: {reason}. "
+        return ["## The simulator's verdict", "", "**Not confirmed with the PDE**: not asked for "
+                "(`confirm=False`). "
                 "The classes and intervals are the emulator screen's.", ""]
     lines = ["## The simulator's verdict", "",
              f"The classes and interval ends above are the PDE's: each end bracketed from the "
