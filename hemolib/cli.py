@@ -37,7 +37,7 @@ import traceback
 from pathlib import Path
 
 from .datasets import atomic_write_text
-from .errors import BoundsError, HemolibError, ParameterError
+from .errors import BoundsError, HemolibError, MeasurementError, ParameterError
 from .parameters import MODELS, NOMINAL, parameter_space, read_bounds, read_params, unit_text
 from .simulator import PRESETS, preset, simulate
 
@@ -231,8 +231,17 @@ def _parse_fixed(items: list[str]):
     return _parse_params(items, "--fix") if items else None
 
 
+def _parse_noise(items: list[str]):
+    """``["study"]`` -> "study"; ``["P1=2mmHg", ...]`` -> the list; ``[]`` -> None (estimate)."""
+    from .workflow.identify import STUDY_NOISE
+
+    if STUDY_NOISE in items and items != [STUDY_NOISE]:
+        raise MeasurementError(f"--noise {STUDY_NOISE} weights every column by the study's "
+                               "sigma^2; give it alone, or QOI=SD items")
+    return STUDY_NOISE if items == [STUDY_NOISE] else items or None
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
-    from .errors import MeasurementError
     from .workflow.identify import identify
     from .workflow.report import interval_text, warnings_of, write_report
     from .tasks import open_executor
@@ -244,7 +253,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     workers = args.workers or os.cpu_count() or 1
     with open_executor(args.scheduler, workers) or contextlib.nullcontext() as executor:
         result = identify(args.model, args.data[0], inflow=args.inflow, network=args.network,
-                          bounds=args.bounds, noise=args.noise or None,
+                          bounds=args.bounds, noise=_parse_noise(args.noise),
                           fixed=_parse_fixed(args.fix), ensembles=args.ensembles,
                           cache=args.cache, n_points=args.points, n_starts=args.starts,
                           max_rounds=args.rounds, workers=workers, executor=executor,
@@ -504,8 +513,9 @@ def _add_identify(sub: argparse._SubParsersAction) -> None:
     _add_setup_arguments(ident)
     ident.add_argument("--noise", action="append", default=[], metavar="QOI=SD",
                        help="noise sd of a measured column, e.g. P1=2mmHg or Q2=5%% (of the "
-                            "column's maximum), repeated for every column; none: the study's "
-                            "weights (units-dependent)")
+                            "column's maximum), repeated; the columns without one have their "
+                            "sd estimated with the parameters; 'study': the study's weights "
+                            "(units-dependent, not calibrated)")
     ident.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
                        help="value [natural units] to hold a parameter at if it is not "
                             "identifiable, repeated; or 'full-fit' (the study's choice)")

@@ -20,8 +20,7 @@ from hemolib import simulate
 from hemolib.identifiability import (THRESHOLD, EmulatorCovariance, ErrorModel, MeasurementNoise,
                                      ProfileOptions, fit_mle, interval_at, make_problem,
                                      profile_problem)
-from hemolib.workflow.identify import (FULL_FIT, held_values, identify, level_delta, measurement_noise,
-                              resolve_setup)
+from hemolib.workflow.identify import FULL_FIT, held_values, identify, level_delta, resolve_setup
 from hemolib.measurements import analysis_instants, read_measurements
 from hemolib.observation import Column, Observation
 from hemolib.parameters import parameter_space
@@ -77,15 +76,12 @@ def patient(tmp_path):
     return _write(tmp_path / "patient.csv", "t [s], P1 [mmHg], Q2 [L/min]\n" + "\n".join(rows))
 
 
-def test_measurement_noise_is_absolute_per_sample_or_the_study(patient):
+def test_noise_levels_are_absolute_per_sample(patient):
     data = read_measurements(patient, PERIOD, noise=["P1=0.5mmHg", "Q2=10%"])
-    noise = measurement_noise(data)
-    assert noise.kind == "absolute"
     # 10 % of the largest |Q2| sample, 70 L/min = 1166.7 mL/s
-    assert noise.sd == pytest.approx({"P1": 0.5, "Q2": 0.1 * 70 * 1000 / 60}, rel=1e-3)
-    assert measurement_noise(read_measurements(patient, PERIOD)).kind == "study"
-    with pytest.raises(MeasurementError, match="not for Q2"):
-        measurement_noise(read_measurements(patient, PERIOD, noise="P1=0.5mmHg"))
+    assert {q: data.sd(q) for q in data.outputs} == pytest.approx(
+        {"P1": 0.5, "Q2": 0.1 * 70 * 1000 / 60}, rel=1e-3)
+    assert read_measurements(patient, PERIOD, noise="P1=0.5mmHg").sd("Q2") is None
 
 
 def test_held_values_hold_the_non_identifiable_parameters_as_asked():
@@ -174,8 +170,8 @@ def test_identify_on_the_example_from_the_command_line(tmp_path, capsys):
     fixes = [item for name in ("k1", "k2") for item in ("--fix", f"{name}={truth[name]}")]
     out = tmp_path / "report"
     assert main(["identify", "--model", "windkessel", "--data", str(EXAMPLE / "patient.csv"),
-                 "--inflow", str(EXAMPLE / "inflow.csv"), "--noise", "P1=3%", "--noise",
-                 "Q2=3%", "--noise", "Q3=3%", *fixes, "--ensembles", str(EXAMPLE),
+                 "--inflow", str(EXAMPLE / "inflow.csv"), "--noise", "P1=3%", *fixes,
+                 "--ensembles", str(EXAMPLE),
                  "--points", "7", "--starts", "2", "--rounds", "1", "--no-confirm", "--cache",
                  str(tmp_path / "cache"), "--out", str(out), "--quiet"]) == 0
     printed = capsys.readouterr().out
@@ -189,6 +185,18 @@ def test_identify_on_the_example_from_the_command_line(tmp_path, capsys):
     assert [p.name for p in (tmp_path / "cache").iterdir()] == ["emulators"]
     assert record["errors"]["measurement"]["kind"] == "absolute" and record["warnings"] == []
     assert record["setup"]["period"] == pytest.approx(0.8)
+    # P1's sd given, Q2's and Q3's estimated by the screen near the generating 3 % of the
+    # noise-free series' maximum (about 2.8 and 3.6 mL/s), with intervals holding it
+    noise = record["noise"]
+    assert noise["by"] == "screen" and noise["columns"]["P1"]["source"] == "given"
+    clean = simulate("windkessel", truth, inflow=EXAMPLE / "inflow.csv")
+    for qoi in ("Q2", "Q3"):
+        entry, generating = noise["columns"][qoi], 0.03 * np.abs(clean.midpoint(qoi)).max()
+        assert entry["source"] == "estimated" and entry["samples"] == 100
+        assert entry["sd"] == pytest.approx(generating, rel=0.2)
+        low, high = entry["interval"]["0.999"]
+        assert low <= generating <= high
+    assert noise["threshold_dof"] == pytest.approx(100 * (300 - 9) / 300)
     for row in record["parameters"]:
         for entry in [row] + ([row["calibrated"]] if "calibrated" in row else []):
             if entry["class"] == "identifiable":
@@ -199,6 +207,7 @@ def test_identify_on_the_example_from_the_command_line(tmp_path, capsys):
                                              "consistent"}
     page = (out / "report.md").read_text()
     assert "SYNTHETIC patient" in page and "conditional on these held values" in page
+    assert "## Noise" in page and "the emulator screen's joint MLE" in page
     with (out / "parameters.csv").open() as handle:
         rows = list(csv.DictReader(handle))
     assert [r["parameter"] for r in rows] == list(truth)
@@ -218,15 +227,15 @@ def test_the_report_asks_for_values_and_names_the_study_weights():
               "emulator_check": {"mahalanobis_per_dof": 40.0, "instants": 32, "p_value": 0.0,
                                  "consistent": False},
               "simulation": {"cycles": 3, "converged": True, "error": None},
-              "errors": {"measurement": {"kind": "study", "sd": None}},
-              "confirmation": {"confirmed": [], "error": None, "screen_identifiable": ["k2"],
+              "errors": {"measurement": {"kind": "study", "sd": None}}, "noise": {"kind": "study"},
+              "confirmation": {"confirmed": [], "screen_identifiable": ["k2"],
                                "simulations": 0}}
     page = report_markdown(record, ["fit.png"], ["SYNTHETIC"])
     assert "> SYNTHETIC" in page and "from P1" in page
     assert "every parameter free** (95 % profile-likelihood intervals over the whole bounds): k2." in page
     assert "**Not calibrated**: give values for k1" in page
     assert "| k1 | g cm^-1 s^-2 | [1e+06, 1e+08] | non-identifiable | 5e+06 | [open, open] |" in page
-    assert "the study's (sigma^2 = each series' mean)" in page and "![fit](fit.png)" in page
+    assert "the study's (sigma^2 = each column's mean)" in page and "![fit](fit.png)" in page
     assert "Warning: the emulators are biased at the estimate" in page
     assert "are not used" not in page
     given = report_markdown(record | {"identifiable": ["Rp1"], "given": ["Rp1", "k1"]}, [], [])
@@ -412,7 +421,7 @@ def synthetic(tmp_path, monkeypatch):
 
 
 SUMMARY_KEYS = {"model", "design", "outcome", "levels", "class_level", "measurements", "setup",
-                "errors", "warnings", "identifiable", "held", "held_source", "given",
+                "errors", "noise", "warnings", "identifiable", "held", "held_source", "given",
                 "needs_values", "conditional", "advice", "parameters", "confirmation",
                 "fit_quality", "emulator_check", "simulation"}
 
@@ -434,7 +443,7 @@ def test_flows_only_no_noise_every_parameter_fixed_reports_that_nothing_is_ident
     """The flows-only case: 20 frames of Q2 and Q3, the study's weights, --fix for every
     parameter. The reduced step profiles nothing: the report says so, shows the flat profiles
     and names what would help."""
-    code, out = synthetic(["Q2", "Q3"], *FIX_ALL)
+    code, out = synthetic(["Q2", "Q3"], "--noise", "study", *FIX_ALL)
     printed = capsys.readouterr()
     assert code == 0 and printed.err == ""
     assert "identifiable from Q2+Q3 (every parameter free, confirmed with the PDE): none" in printed.out
@@ -494,7 +503,7 @@ def test_the_pde_decides_where_the_emulators_are_wrong(synthetic, monkeypatch, c
 
     monkeypatch.setattr(hemolib.identifiability.simulated, "simulate", without_compliance)
     fixes = ["--fix", f"CT1={TRUTH['CT1']!r}", "--fix", f"CT2={TRUTH['CT2']!r}"]
-    code, out = synthetic(["P1", "Q2"], *fixes)
+    code, out = synthetic(["P1", "Q2"], "--noise", "study", *fixes)
     printed = capsys.readouterr().out
     assert code == 0
     seven = [n for n in TRUTH if n not in ("CT1", "CT2")]

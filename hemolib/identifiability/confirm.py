@@ -207,13 +207,13 @@ def _confirm_task(args) -> tuple[ConfirmedProfile, Point | None]:
     """Decide both ends of one parameter at every level (single-threaded BLAS)."""
     from threadpoolctl import threadpool_limits
 
-    problem, prof, mle, levels, seed = args
+    problem, prof, mle, levels, dof, seed = args
     with threadpool_limits(1, "blas"):
         start = problem.model.simulations
         i = prof.index
         fits = PDEFits(problem, i, _hints(prof), seed)
         centre = Point(mle.theta[i], mle.theta, mle.nll)
-        absolute = [mle.nll + level_delta(level) for level in levels]
+        absolute = [mle.nll + level_delta(level, dof) for level in levels]
         sides = []
         for side, first in ((-1, prof.interval.lower), (1, prof.interval.upper)):
             bound = problem.model.lower[i] if side < 0 else problem.model.upper[i]
@@ -227,8 +227,8 @@ def _confirm_task(args) -> tuple[ConfirmedProfile, Point | None]:
 
 
 def confirm(result, design, data: np.ndarray, whitening: np.ndarray,
-            levels: Sequence[float] = (0.95,), *, seed: int = 0, max_replacements: int = 2,
-            executor=None, progress: bool = True) -> Confirmation:
+            levels: Sequence[float] = (0.95,), *, dof: float | None = None, seed: int = 0,
+            max_replacements: int = 2, executor=None, progress: bool = True) -> Confirmation:
     """Confirm the emulator profiles of one problem with the simulator.
 
     Parameters
@@ -243,6 +243,9 @@ def confirm(result, design, data: np.ndarray, whitening: np.ndarray,
         (n, n) whitening of the measurement covariance alone.
     levels : sequence of float
         Confidence levels; the class is decided at the first.
+    dof : float, optional
+        Degrees of freedom of noise variances estimated from the data: the thresholds'
+        small-sample correction (:func:`~hemolib.identifiability.intervals.level_delta`).
     seed : int
         Seed of the verifying Latin-hypercube starts.
     max_replacements : int
@@ -267,7 +270,7 @@ def confirm(result, design, data: np.ndarray, whitening: np.ndarray,
     mapper = map if executor is None else executor.map
     replaced, spent = 0, 0
     while True:
-        tasks = [(problem, prof, mle, levels, seed) for prof in result.profiles.values()]
+        tasks = [(problem, prof, mle, levels, dof, seed) for prof in result.profiles.values()]
         bar = tqdm(total=len(tasks), disable=not progress, desc="PDE confirmation", unit="parameter")
         profiles, lowest = {}, mle
         for confirmed, low in mapper(_confirm_task, tasks):

@@ -25,6 +25,7 @@ from typing import Callable
 
 import numpy as np
 from scipy.stats import chi2
+from scipy.stats import f as f_distribution
 
 from ..errors import IdentifiabilityError
 from .quality import JUMP_CHANGE
@@ -33,18 +34,25 @@ CLASSES = ("identifiable", "practically non-identifiable", "non-identifiable")
 """Identifiability classes: both interval ends closed, one, or none."""
 
 
-def level_delta(level: float) -> float:
+def level_delta(level: float, dof: float | None = None) -> float:
     """The profile threshold above its minimum [-LL units] of a confidence level:
-    chi2_1^-1(level)/2 (1.92 for 0.95, 5.41 for 0.999).
+    chi2_1^-1(level)/2 (1.92 for 0.95, 5.41 for 0.999), or with ``dof`` nu, the degrees
+    of freedom of noise variances estimated from the data (plug-in),
+    F_{1,nu}^-1(level)/2 (exact for a linear model: the t interval; 2.08 for 0.95 at
+    nu = 30).
 
     Raises
     ------
     IdentifiabilityError
-        For a level outside (0, 1).
+        For a level outside (0, 1) or a non-positive ``dof``.
     """
     if not 0 < level < 1:
         raise IdentifiabilityError(f"a confidence level must lie in (0, 1), got {level!r}")
-    return float(chi2.ppf(level, 1) / 2)
+    if dof is None:
+        return float(chi2.ppf(level, 1) / 2)
+    if not dof > 0:
+        raise IdentifiabilityError(f"degrees of freedom must be positive, got {dof!r}")
+    return float(f_distribution.ppf(level, 1, dof) / 2)
 
 
 THRESHOLD = level_delta(0.95)

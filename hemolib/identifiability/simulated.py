@@ -50,6 +50,7 @@ from ..network import Network, study_network
 from ..parameters import ParameterSpace, parameter_space
 from ..simulator import preset, simulate
 from ..simulator.chain import REACH
+from ..simulator.result import CONDENSED_SAMPLES
 from ..simulator.inflow import resolve_inflow
 from ..simulator.warm import PeriodicState, problem_key
 
@@ -189,6 +190,8 @@ class SimulatedDesign:
 
     Attributes
     ----------
+    block_sizes : tuple of int
+        Length of each output's series (the condensed instants).
     simulations : int
         Runs simulated by this object (not found in a cache).
     warm_simulations : int
@@ -207,6 +210,7 @@ class SimulatedDesign:
         self.dim = self.space.dim
         self.lower, self.upper = self.space.theta_bounds.T
         self.outputs = tuple(outputs)
+        self.block_sizes = (CONDENSED_SAMPLES,) * len(self.outputs)
         settings, self.inflow = resolve_inflow(inflow, settings or preset(model))
         self.settings = (dataclasses.replace(settings, cycle_tolerance=PDE_CYCLE_TOLERANCE)
                          if tight else settings)

@@ -137,6 +137,10 @@ class Identification:
     screen_intervals : dict
         The emulator screen's intervals, as ``intervals`` (which hold the PDE's
         where confirmed).
+    noise : dict
+        The noise sds used: given and estimated, with the estimates' intervals
+        (:meth:`~hemolib.identifiability.noise_estimate.NoiseEstimate.describe`),
+        or ``{"kind": "study"}`` for the study's weights.
     """
 
     model: str
@@ -161,6 +165,7 @@ class Identification:
     simulation_error: dict | None = None
     confirmed: dict = field(default_factory=dict)
     screen_intervals: dict = field(default_factory=dict)
+    noise: dict = field(default_factory=dict)
 
     def classes(self, step: str = "full") -> dict[str, str]:
         """{parameter: identifiability class} of the ``"full"`` or ``"reduced"`` step: the
@@ -269,31 +274,89 @@ def resolve_setup(model: str, inflow=None, network=None, bounds=None) -> Setup:
                  parameter_space(model, bounds))
 
 
-def measurement_noise(data: Measurements):
-    """The measurement part of the likelihood of ``data``'s samples.
+STUDY_NOISE = "study"
+"""``noise=STUDY_NOISE`` weights by the study's sigma^2 = each column's mean (units-dependent)."""
 
-    With a noise level for every measured column: absolute standard
-    deviations of the independent samples (a relative level times the
-    column's largest abs(sample)). Without any: the study's weights (sigma^2 =
-    each column's mean), whose intervals depend on the units and are not
-    calibrated.
+NOISE_START = 0.05
+"""An estimated column's sd starts at this fraction of its largest abs(sample)."""
 
-    Raises
-    ------
-    MeasurementError
-        If some measured columns have a noise level and others not.
+
+def _noise_start(observation: Observation) -> dict[str, float]:
+    """{qoi: :data:`NOISE_START` x the column's largest abs(sample)}: where estimated sds start."""
+    return {q: NOISE_START * float(np.max(np.abs(c.samples)))
+            for q, c in observation.columns.items()}
+
+
+def _interpolation_variance(observation: Observation) -> dict[str, float]:
+    """{qoi: mean square of the interpolation errors at the column's samples} (0 when not
+    estimated): the variance the model's own error adds to a sample of the simulator."""
+    return {q: float(np.mean(observation.errors[q] ** 2)) if q in observation.errors else 0.0
+            for q in observation.outputs}
+
+
+def _residuals(design, observation: Observation):
+    """theta' -> {qoi: raw residuals y_q - H_q m_q(theta')} of a model of the columns."""
+    def residuals(theta):
+        blocks = np.split(design.values(theta), np.cumsum(design.block_sizes)[:-1])
+        return {q: observation.columns[q].samples - observation.operator(q) @ block
+                for q, block in zip(design.outputs, blocks)}
+
+    return residuals
+
+
+def estimated_noise(design, observation: Observation, given: Mapping[str, float], fit_mle):
+    """The noise sds of ``observation``'s columns: ``given`` ({qoi: sd}, hemolib units) and
+    the others estimated jointly with theta' at the MLE of ``design`` (the emulated or the
+    simulated model of the columns) with the measurement noise and the interpolation error
+    alone (:func:`~hemolib.identifiability.noise_estimate.estimate_noise`).
+
+    ``fit_mle(problem, previous)`` fits a Problem from the previous fit's theta' (None
+    for the first). The emulators' error is not in this likelihood: the emulated model's
+    residuals hold it, so its estimate is an upper one (the screen's); the simulator's is
+    the answer's.
+
+    Returns
+    -------
+    NoiseEstimate
     """
+    from ..identifiability import ErrorModel, MeasurementNoise, make_problem
+    from ..identifiability.noise_estimate import estimate_noise
+
+    fits = []
+
+    def fit(sd):
+        errors = ErrorModel(MeasurementNoise("absolute", dict(sd)))
+        values, whitening = errors.weighted(design.outputs, observation)
+        problem = make_problem(design, values, design.block_sizes, whitening=whitening)
+        fits.append(fit_mle(problem, fits[-1] if fits else None))
+        return fits[-1]
+
+    samples = {q: c.samples.size for q, c in observation.columns.items()}
+    return estimate_noise(fit, _residuals(design, observation), given,
+                          _noise_start(observation), _interpolation_variance(observation),
+                          samples, design.dim)
+
+
+def _noise_model(estimate) -> tuple:
+    """(MeasurementNoise, degrees of freedom of the thresholds) of a NoiseEstimate (None: the
+    study's weights, no correction)."""
     from ..identifiability import MeasurementNoise
 
-    if not data.noise:
-        return MeasurementNoise("study")
-    missing = [q for q in data.outputs if q not in data.noise]
-    if missing:
-        raise MeasurementError(f"{data.source}: noise is given for {', '.join(data.noise)} but not "
-                               f"for {', '.join(missing)}; give a standard deviation for every "
-                               "measured column (e.g. --noise Q2=5%), or none for the study's "
-                               "weights")
-    return MeasurementNoise("absolute", {q: data.sd(q) for q in data.outputs})
+    if estimate is None:
+        return MeasurementNoise(STUDY_NOISE), None
+    return MeasurementNoise("absolute", estimate.sd), estimate.threshold_dof
+
+
+def _noise_record(estimates: Mapping, levels: Sequence[float]) -> dict:
+    """Plain data of the noise used: the simulator's estimate where made (the screen's beside
+    it), else the screen's, or the study's weights."""
+    if not estimates:
+        return {"kind": STUDY_NOISE}
+    deciding = "pde" if "pde" in estimates else "screen"
+    record = estimates[deciding].describe(levels) | {"by": deciding}
+    if deciding == "pde":
+        record["screen"] = estimates["screen"].describe(levels)
+    return record
 
 
 INTERPOLATION_RUNS = 8
@@ -376,16 +439,18 @@ def held_values(fixed, non_identifiable: Sequence[str], full_theta: np.ndarray,
     return {n: given[n] for n in non_identifiable}, "given", ()
 
 
-def fit_quality(data: Measurements, simulation: SimulationResult) -> dict:
+def fit_quality(data: Measurements, simulation: SimulationResult,
+                sd: Mapping[str, float] | None = None) -> dict:
     """{qoi: {"rms", "sd", "ratio"}}: RMS of the measured samples minus the simulated
     midpoint series interpolated (periodically, linearly) to the samples' instants, in
-    hemolib's units; the noise sd (None without a noise level) and rms / sd."""
+    hemolib's units; the noise sd used ({qoi: sd}, given or estimated; None for the study's
+    weights) and rms / sd."""
     out = {}
     for qoi, measured in data.samples.items():
         simulated = simulation.midpoint(qoi, data.times)
         rms = float(np.sqrt(np.mean((measured - simulated) ** 2)))
-        sd = data.sd(qoi)
-        out[qoi] = {"rms": rms, "sd": sd, "ratio": None if sd is None else rms / sd}
+        level = None if sd is None else float(sd[qoi])
+        out[qoi] = {"rms": rms, "sd": level, "ratio": None if level is None else rms / level}
     return out
 
 
@@ -419,7 +484,7 @@ def emulator_check(residual: np.ndarray, covariance: np.ndarray) -> dict:
 
 
 def check_at_estimate(setup: Setup, estimate: Mapping[str, float], data: Measurements, emulators,
-                      covariance: np.ndarray) -> tuple:
+                      covariance: np.ndarray, sd: Mapping[str, float] | None = None) -> tuple:
     """The PDE at the estimate against the measurements and the emulators.
 
     Parameters
@@ -434,6 +499,8 @@ def check_at_estimate(setup: Setup, estimate: Mapping[str, float], data: Measure
         Emulators of those quantities.
     covariance : numpy.ndarray
         The emulators' error covariance over the design's instants.
+    sd : mapping, optional
+        {qoi: noise sd used} (None: the study's weights).
 
     Returns
     -------
@@ -452,11 +519,14 @@ def check_at_estimate(setup: Setup, estimate: Mapping[str, float], data: Measure
     emulated = emulators.predict(natural[None], outputs)
     instants = condensed_slice(simulation.t.size)  # the emulated series' instants
     residual = np.concatenate([simulation.midpoint(q)[instants] - emulated[q][0] for q in outputs])
-    return simulation, fit_quality(data, simulation), emulator_check(residual, covariance), None
+    return (simulation, fit_quality(data, simulation, sd), emulator_check(residual, covariance),
+            None)
 
 
-def _intervals(result, space: ParameterSpace, levels: Sequence[float], options) -> dict:
-    """{name: {level: [lower, upper]}} in natural units (None where open)."""
+def _intervals(result, space: ParameterSpace, levels: Sequence[float], options,
+               dof: float | None = None) -> dict:
+    """{name: {level: [lower, upper]}} in natural units (None where open); ``dof`` of
+    estimated noise variances (the thresholds' small-sample correction)."""
     from threadpoolctl import threadpool_limits
 
     from ..identifiability import interval_at
@@ -467,7 +537,7 @@ def _intervals(result, space: ParameterSpace, levels: Sequence[float], options) 
         for level in levels:
             with threadpool_limits(1, "blas"):  # as the profiles were computed
                 interval = (prof.interval if level == levels[0] else
-                            interval_at(result.problem, prof, level_delta(level), options))
+                            interval_at(result.problem, prof, level_delta(level, dof), options))
             per_level[level] = [space.natural(index, end)
                                 for end in (interval.lower, interval.upper)]
         out[space.names[index]] = per_level
@@ -493,7 +563,8 @@ def pde_design(setup: Setup, outputs: Sequence[str], cache: str | os.PathLike | 
 def confirm_step(result, design, observation: Observation, noise, levels: Sequence[float],
                  **options):
     """The PDE's confirmation of one step's emulator profiles, with the likelihood of the
-    measurement ``noise`` and the interpolation error alone (no emulator error)."""
+    measurement ``noise`` (a MeasurementNoise) and the interpolation error alone (no
+    emulator error); ``options`` as for :func:`~hemolib.identifiability.confirm.confirm`."""
     from ..identifiability import ErrorModel
     from ..identifiability.confirm import confirm
 
@@ -530,11 +601,14 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
         {name: (lower, upper)} in natural units replacing the study's bounds
         (a JSON file of that mapping); the prior range profiled over.
     noise : str, sequence of str or mapping, optional
-        Noise of the measured columns, e.g. ``["P1=0.4kPa", "Q2=3%"]`` or
+        Noise sds of measured columns, e.g. ``["P1=0.4kPa", "Q2=3%"]`` or
         ``{"P1": "0.4kPa", "Q2": "3%"}``
         (:func:`hemolib.measurements.parse_noise`; a percentage is relative to
-        the column's largest abs(sample)); every column or none (none: the
-        study's weights, sigma^2 = each series' mean, units-dependent).
+        the column's largest abs(sample)); the sds of the other columns are
+        estimated with the parameters (:func:`estimated_noise`; the intervals'
+        thresholds then take the small-sample correction). :data:`STUDY_NOISE`:
+        the study's weights, sigma^2 = each column's mean (units-dependent, not
+        calibrated).
     fixed : None, "full-fit" or mapping, optional
         Values [natural units] to hold the non-identifiable parameters at
         before calibrating the others (see :func:`held_values`).
@@ -577,19 +651,20 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     """
     from ..emulator import fit_emulators
     from ..emulator_files import reuse_emulators
-    from ..identifiability import ErrorModel, ProfileOptions, held_out_covariance, run_study
+    from ..identifiability import (EmulatedDesign, ErrorModel, ProfileOptions, fit_mle,
+                                   held_out_covariance, run_study)
+    from ..identifiability.pde import mle_candidates, pde_mle
     model = check_model(model)
     levels = tuple(float(level) for level in levels)
-    options = ProfileOptions(n_points=n_points, delta=level_delta(levels[0]),
-                             max_rounds=max_rounds, seed=seed)
     setup = resolve_setup(model, inflow=inflow, network=network, bounds=bounds)
     check_fixed(fixed, setup.space)  # a misspelt or out-of-bounds value: now, not after the profiles
+    study_noise = noise == STUDY_NOISE
     if isinstance(measurements, Measurements):
         check_period(measurements.period, setup.settings.period)
         data = measurements
     else:
-        data = read_measurements(measurements, setup.settings.period, noise)
-    noise = measurement_noise(data)
+        data = read_measurements(measurements, setup.settings.period,
+                                 None if study_noise else noise)
     outputs = data.outputs
     train, validation = setup.ensembles(ensembles, cache, workers=workers, progress=progress,
                                         executor=executor)
@@ -598,19 +673,40 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
         Path(cache) / "emulators", {"train_sha256": digest, "n_train": len(train),
                                     "outputs": list(outputs)},  # fitted once, then loaded
         lambda: fit_emulators(train, outputs)))
-    errors = ErrorModel(noise, (held_out_covariance(emulators, validation, outputs),))
+    covariance = held_out_covariance(emulators, validation, outputs)
     observation = observation_of(setup, data, validation)
+    given_sd = {q: data.sd(q) for q in data.noise}
+
+    def screen_fit(problem, previous):
+        return fit_mle(problem, n_starts=n_starts if previous is None else 2, seed=seed,
+                       extra_starts=() if previous is None else (previous,)).theta
+
+    noise_fits = {} if study_noise else {"screen": estimated_noise(
+        EmulatedDesign(emulators, outputs), observation, given_sd, screen_fit)}
+    measurement, screen_dof = _noise_model(noise_fits.get("screen"))
+    options = ProfileOptions(n_points=n_points, delta=level_delta(levels[0], screen_dof),
+                             max_rounds=max_rounds, seed=seed)
+    errors = ErrorModel(measurement, (covariance,))
     design = "+".join(outputs)
     common = dict(designs=(design,), errors=errors, options=options, n_starts=n_starts, seed=seed,
                   executor=executor, progress=progress)
     (full,) = run_study(emulators, observation, subsets={"all free": ()}, **common)
     space = emulators.space
-    screen = {"full": _intervals(full, space, levels, options)}
+    screen = {"full": _intervals(full, space, levels, options, screen_dof)}
     confirmed = {}
     design_pde = pde_design(setup, outputs, Path(cache) / "pde_runs") if confirm else None
-    checks = dict(seed=seed, executor=executor, progress=progress)
     if confirm:
-        confirmed["full"] = confirm_step(full, design_pde, observation, noise, levels, **checks)
+        if not study_noise:  # the simulator's own estimate, at its MLE
+            noise_fits["pde"] = estimated_noise(design_pde, observation, given_sd, lambda problem,
+                                                previous: pde_mle(problem, mle_candidates(full)
+                                                                  if previous is None else
+                                                                  [previous], n_fits=1).theta)
+            measurement, pde_dof = _noise_model(noise_fits["pde"])
+        else:
+            pde_dof = None
+        checks = dict(dof=pde_dof, seed=seed, executor=executor, progress=progress)
+        confirmed["full"] = confirm_step(full, design_pde, observation, measurement, levels,
+                                         **checks)
     classes = (confirmed["full"].classes(space.names) if "full" in confirmed else
                {space.names[i]: p.interval.classification for i, p in full.profiles.items()})
     non_identifiable = [name for name, c in classes.items() if c != "identifiable"]
@@ -620,15 +716,17 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     if held:
         (reduced,) = run_study(emulators, observation, subsets={"reduced": tuple(held)},
                                fixed_at=held, **common)
-        screen["reduced"] = _intervals(reduced, space, levels, options)
+        screen["reduced"] = _intervals(reduced, space, levels, options, screen_dof)
         if "full" in confirmed:
-            confirmed["reduced"] = confirm_step(reduced, design_pde, observation, noise, levels,
-                                                **checks)
+            confirmed["reduced"] = confirm_step(reduced, design_pde, observation, measurement,
+                                                levels, **checks)
     last = "reduced" if reduced is not None else "full"
     theta = confirmed[last].theta if last in confirmed else (reduced or full).fit.theta
     estimate = space.as_dict(space.from_theta(theta))
-    simulation, quality, check, failure = check_at_estimate(setup, estimate, data, emulators,
-                                                            errors.emulator[0].matrix)
+    deciding = noise_fits.get("pde", noise_fits.get("screen"))
+    simulation, quality, check, failure = check_at_estimate(
+        setup, estimate, data, emulators, covariance.matrix,
+        None if deciding is None else deciding.sd)
     intervals = {step: (_confirmed_intervals(confirmed[step], space) if step in confirmed
                         else found) for step, found in screen.items()}
     given = tuple(fixed) if isinstance(fixed, Mapping) else ()
@@ -637,4 +735,5 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
         given, intervals, estimate, simulation, quality, check, errors.describe(),
         setup.describe() | {"train_sha256": train.manifest.get("sha256"),
                             "validation_sha256": validation.manifest.get("sha256")},
-        simulation_error=failure, confirmed=confirmed, screen_intervals=screen)
+        simulation_error=failure, confirmed=confirmed, screen_intervals=screen,
+        noise=_noise_record(noise_fits, levels))

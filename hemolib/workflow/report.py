@@ -144,8 +144,9 @@ def advice(measured: Sequence[str], noise: Mapping) -> list[str]:
         lines.append(f"A lower noise level than the one given ({levels}): the profiles' "
                      "curvature grows as 1/sd^2.")
     else:
-        lines.append("Noise levels (`--noise`): without them the profiles use the study's "
-                     "weights, which depend on the units, not the data's precision.")
+        lines.append("Noise levels, where they are known (`--noise`): an sd estimated from the "
+                     "data is less certain than a known one, and the study's weights "
+                     "(`--noise study`) depend on the units, not the data's precision.")
     return lines
 
 
@@ -164,7 +165,8 @@ def summary(result) -> dict:
         "model": result.model, "design": result.design, "outcome": result.outcome,
         "levels": list(result.levels), "class_level": result.levels[0],
         "measurements": measurements,
-        "setup": result.setup, "errors": result.errors, "warnings": warnings_of(result),
+        "setup": result.setup, "errors": result.errors, "noise": result.noise,
+        "warnings": warnings_of(result),
         "identifiable": list(result.identifiable),
         "held": result.held, "held_source": result.held_source, "given": list(result.given),
         "needs_values": list(result.needs_values),
@@ -183,15 +185,16 @@ def summary(result) -> dict:
                        "error": result.simulation_error}}
 
 
-STUDY_WEIGHTS_WARNING = ("no noise levels given: the study's weights (sigma^2 = each series' "
-                         "mean) were used, which depend on the units, not the data's precision; "
-                         "the intervals are not calibrated: give --noise for every column")
+STUDY_WEIGHTS_WARNING = ("--noise study: the study's weights (sigma^2 = each column's mean) "
+                         "were used, which depend on the units, not the data's precision; the "
+                         "intervals are not calibrated: give --noise levels, or leave them out "
+                         "to have them estimated")
 """What an identification with the study's weights warns of."""
 
 
 def warnings_of(result) -> list[str]:
-    """What the command line and summary.json warn of: the study's weights where no noise
-    was given (:data:`STUDY_WEIGHTS_WARNING`)."""
+    """What the command line and summary.json warn of: the study's weights where they were
+    asked for (:data:`STUDY_WEIGHTS_WARNING`)."""
     return [STUDY_WEIGHTS_WARNING] if result.errors["measurement"]["kind"] == "study" else []
 
 
@@ -413,6 +416,33 @@ def _check_lines(record: dict) -> list[str]:
         "before relying on them.", ""]
 
 
+def _noise_lines(record: dict) -> list[str]:
+    """The noise sds the likelihood used: given, or estimated with their intervals."""
+    noise = record["noise"]
+    if noise.get("kind") == "study":
+        return []
+    levels = [str(level) for level in record["levels"]]
+    rows = []
+    for qoi, entry in noise["columns"].items():
+        unit = UNITS[parse_qoi(qoi)[0]]
+        ends = ["" if "interval" not in entry else interval_text(entry["interval"][level])
+                for level in levels]
+        rows.append([qoi, f"{entry['sd']:.4g} {unit}", entry["source"], str(entry["samples"]),
+                     *ends])
+    where = ("the PDE's joint MLE" if noise["by"] == "pde" else "the emulator screen's joint "
+             "MLE (an upper estimate: its residuals hold the emulators' error)")
+    lines = ["## Noise", "", f"The sd of one sample of each column: given, or estimated with the "
+             f"parameters at {where}, held there by the profiles, with chi-square intervals."]
+    if noise["threshold_dof"] is not None:
+        lines[-1] += (f" The interval thresholds take the small-sample correction of the "
+                      f"estimated variances' {noise['threshold_dof']:.1f} degrees of freedom "
+                      f"(F instead of chi-square; {noise['rounds']} alternations of fit and "
+                      "estimate).")
+    header = ["series", "sd", "source", "samples"] + [f"{_level_text(float(level))} interval"
+                                                     for level in levels]
+    return lines + ["", _markdown_table(header, rows), ""]
+
+
 def _note_lines(record: dict) -> list[str]:
     """Caveats of the model and of the study's weights."""
     lines = []
@@ -425,8 +455,9 @@ def _note_lines(record: dict) -> list[str]:
                   "classes were not confirmed with the PDE: confirm them (the default of "
                   "identify) before relying on them.", ""]
     if record["errors"]["measurement"]["kind"] == "study":
-        lines += ["Weights: the study's (sigma^2 = each series' mean), which depend on the units: "
-                  "give noise levels (`--noise P1=2mmHg`) for calibrated intervals.", ""]
+        lines += ["Weights: the study's (sigma^2 = each column's mean), which depend on the "
+                  "units: give noise levels (`--noise P1=2mmHg`) or leave them to be estimated "
+                  "for calibrated intervals.", ""]
     return lines
 
 
@@ -448,7 +479,7 @@ def report_markdown(record: dict, figures: list[str], comments: list[str],
     lines = [f"# Identifiability of the {record['model']} model from {record['design']}", ""]
     lines += [f"> {c}" for c in comments] + ([""] if comments else [])
     lines += (_outcome_lines(record) + _table_lines(record) + _verdict_lines(record)
-              + _check_lines(record))
+              + _check_lines(record) + _noise_lines(record))
     lines += _note_lines(record)
     lines += [f"*{name} is not drawn: {why}.*" for name, why in (not_drawn or {}).items()]
     lines += [""] if not_drawn else []
