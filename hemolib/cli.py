@@ -246,13 +246,9 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from .workflow.report import interval_text, warnings_of, write_report
     from .tasks import open_executor
 
-    if len(args.data) > 1:  # refused rather than keeping one file and dropping the others
-        raise MeasurementError(f"{len(args.data)} measurement files given ("
-                               f"{', '.join(args.data)}); this hemolib reads one: put the columns "
-                               "on one time column in a single CSV")
     workers = args.workers or os.cpu_count() or 1
     with open_executor(args.scheduler, workers) or contextlib.nullcontext() as executor:
-        result = identify(args.model, args.data[0], inflow=args.inflow, network=args.network,
+        result = identify(args.model, args.data, inflow=args.inflow, network=args.network,
                           bounds=args.bounds, noise=_parse_noise(args.noise),
                           fixed=_parse_fixed(args.fix), ensembles=args.ensembles,
                           cache=args.cache, n_points=args.points, n_starts=args.starts,
@@ -506,7 +502,8 @@ def _add_identify(sub: argparse._SubParsersAction) -> None:
     ident.add_argument("--model", choices=MODELS, required=True, help="outflow boundary condition")
     ident.add_argument("--data", required=True, action="append", metavar="FILE.csv",
                        help="measurements: 't [s]' and any of P1, A1, P2, Q2, A2, P3, Q3, A3 with "
-                            "units, e.g. 't [s], P1 [mmHg], Q2 [mL/s]'")
+                            "units, e.g. 't [s], P1 [mmHg], Q2 [mL/s]'; repeated for several "
+                            "files (each quantity in one, taken as synchronised)")
     ident.add_argument("--inflow", metavar="FILE.csv",
                        help="MPA inflow 't [s], Q1 [mL/s]' over one beat (its period is the "
                             "measurements'); default the built-in 0.9 s pulse")

@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import csv
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from os import PathLike
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -136,7 +136,7 @@ def analysis_instants(period: float, outputs_per_period: int = 512) -> np.ndarra
 
 @dataclass(frozen=True)
 class Measurements:
-    """Measured samples of one file, at their own times.
+    """Measured samples, each column at its own times: of one file or of several.
 
     Attributes
     ----------
@@ -144,27 +144,32 @@ class Measurements:
         Cardiac period T [s].
     noise : dict
         {qoi: ("absolute", sd in those units) or ("relative", sd / max abs(y))}, or empty.
-    source : pathlib.Path
-        The file read.
+    sources : dict
+        {qoi: the file it was read from}.
     units : dict
-        {column: unit as written in the file}, ``"t"`` included.
-    times : numpy.ndarray
-        (n,) the file's sample times [s].
+        {qoi: unit as written in its file}.
+    times : dict
+        {qoi: (n_q,) sample times [s] in its file}.
     samples : dict
-        {qoi: (n,) the file's values} in mmHg, mL/s or cm^2, in the file's column order.
+        {qoi: (n_q,) values} in mmHg, mL/s or cm^2, in the files' column order.
     """
 
     period: float
     noise: dict[str, tuple[str, float]]
-    source: Path
+    sources: dict[str, Path]
     units: dict[str, str]
-    times: np.ndarray
+    times: dict[str, np.ndarray]
     samples: dict[str, np.ndarray]
 
     @property
     def outputs(self) -> tuple[str, ...]:
-        """The measured quantities, in the file's column order."""
+        """The measured quantities, in the files' column order."""
         return tuple(self.samples)
+
+    @property
+    def files(self) -> tuple[Path, ...]:
+        """The files read, in order."""
+        return tuple(dict.fromkeys(self.sources.values()))
 
     def sd(self, qoi: str) -> float | None:
         """The noise standard deviation of one sample of ``qoi`` in its hemolib unit (a
@@ -174,19 +179,35 @@ class Measurements:
         kind, value = self.noise[qoi]
         return value if kind == "absolute" else value * float(np.max(np.abs(self.samples[qoi])))
 
+    def with_noise(self, noise: str | Sequence[str] | Mapping[str, str] | None
+                   ) -> "Measurements":
+        """These samples with the noise levels ``noise`` (:func:`parse_noise`; None: none).
+
+        Raises :class:`MeasurementError` for noise of a quantity not measured.
+        """
+        levels = parse_noise(noise) if noise else {}
+        unmeasured = [qoi for qoi in levels if qoi not in self.samples]
+        if unmeasured:
+            files = ", ".join(repr(str(f)) for f in self.files)
+            raise MeasurementError(f"noise is given for {', '.join(unmeasured)}, which {files} "
+                                   f"do{'es' * (len(self.files) == 1)} not measure; give noise "
+                                   f"only for {', '.join(self.outputs)}")
+        return replace(self, noise=levels)
+
     def observation(self, instants: np.ndarray) -> Observation:
         """The :class:`~hemolib.observation.Observation` of these samples from the model's
         series at ``instants`` [s] (evenly spaced over the cycle, e.g. :func:`analysis_instants`)."""
-        columns = {q: Column(q, self.times, y) for q, y in self.samples.items()}
+        columns = {q: Column(q, self.times[q], y) for q, y in self.samples.items()}
         return Observation(self.period, np.asarray(instants, dtype=float), columns)
 
     def describe(self) -> dict:
-        """Plain data: source, period [s], number of samples, each column's file unit and range."""
-        series = {qoi: {"file unit": self.units[qoi], "range": [float(y.min()), float(y.max())]}
+        """Plain data: files, period [s], each column's file, unit, samples and range."""
+        series = {qoi: {"file": str(self.sources[qoi]), "file unit": self.units[qoi],
+                        "samples": int(y.size), "range": [float(y.min()), float(y.max())]}
                   for qoi, y in self.samples.items()}
         noise = {qoi: {"kind": kind, "sd": sd} for qoi, (kind, sd) in self.noise.items()}
-        return {"source": str(self.source), "period": self.period,
-                "samples": int(self.times.size), "series": series, "noise": noise}
+        return {"files": [str(f) for f in self.files], "period": self.period,
+                "series": series, "noise": noise}
 
 
 def read_measurements(path: str | PathLike, period: float,
@@ -213,13 +234,41 @@ def read_measurements(path: str | PathLike, period: float,
         raise MeasurementError(f"{where}: {columns['t'].size} sample; at least {MIN_MEASURED} "
                                "are needed")
     _check_whole_cycles(columns["t"], period, where)
-    levels = parse_noise(noise) if noise else {}
-    unmeasured = [qoi for qoi in levels if qoi not in names]
-    if unmeasured:
-        raise MeasurementError(f"noise is given for {', '.join(unmeasured)}, which {where} does "
-                               f"not measure; give noise only for {', '.join(names)}")
-    return Measurements(period, levels, Path(path), units, columns["t"],
+    read = Measurements(period, {}, {name: Path(path) for name in names},
+                        {name: units[name] for name in names},
+                        {name: columns["t"] for name in names},
                         {name: columns[name] for name in names})
+    return read.with_noise(noise)
+
+
+def read_measurement_files(paths: str | PathLike | Sequence[str | PathLike], period: float,
+                           noise: str | Sequence[str] | Mapping[str, str] | None = None
+                           ) -> Measurements:
+    """Read one measurements file or several (each with its own time column, units and
+    sampling, read by :func:`read_measurements`) as one set of columns of the same beat.
+
+    The files are taken as synchronised: t = 0 at the same point of the beat in each.
+
+    Raises
+    ------
+    MeasurementError
+        For a bad file, a quantity measured in two files, or noise of a quantity none
+        measures.
+    """
+    paths = [paths] if isinstance(paths, (str, PathLike)) else list(paths)
+    if not paths:
+        raise MeasurementError("no measurements file given")
+    parts = [read_measurements(path, period) for path in paths]
+    merged: dict[str, dict] = {"sources": {}, "units": {}, "times": {}, "samples": {}}
+    for part in parts:
+        for qoi in part.outputs:
+            if qoi in merged["sources"]:
+                raise MeasurementError(
+                    f"{qoi} is measured in both {str(merged['sources'][qoi])!r} and "
+                    f"{str(part.sources[qoi])!r}; give each quantity in one file")
+            for name in merged:
+                merged[name][qoi] = getattr(part, name)[qoi]
+    return Measurements(parts[0].period, {}, **merged).with_noise(noise)
 
 
 def _check_whole_cycles(t: np.ndarray, period: float, where: str) -> None:

@@ -380,14 +380,15 @@ def synthetic_simulate(model, params, inflow, settings, network, bounds,
                             **_fields(series, (3, 3, INSTANTS.size), lambda v: (v, 1)))
 
 
-def synthetic_measurements(folder, columns) -> object:
-    """A measurements file of ``columns``: 20 frames of one 0.8 s beat at TRUTH, noise-free."""
-    frames = np.arange(20) * PERIOD / 20
-    values = synthetic_series(np.array(list(TRUTH.values())), frames)
+def synthetic_measurements(folder, columns, frames: int = 20, name: str = "frames") -> object:
+    """A measurements file of ``columns``: ``frames`` samples of one 0.8 s beat at TRUTH,
+    noise-free."""
+    times = np.arange(frames) * PERIOD / frames
+    values = synthetic_series(np.array(list(TRUTH.values())), times)
     header = ", ".join(["t [s]"] + [f"{q} [{QUANTITIES[q[0]][1]}]" for q in columns])
-    rows = [", ".join([f"{t:.4f}"] + [f"{values[q][0, j]:.8g}" for q in columns])
-            for j, t in enumerate(frames)]
-    return _write(folder / "frames.csv", "\n".join([header, *rows]) + "\n")
+    rows = [", ".join([f"{t:.5f}"] + [f"{values[q][0, j]:.8g}" for q in columns])
+            for j, t in enumerate(times)]
+    return _write(folder / f"{name}.csv", "\n".join([header, *rows]) + "\n")
 
 
 @pytest.fixture
@@ -408,10 +409,11 @@ def synthetic(tmp_path, monkeypatch):
     monkeypatch.setattr(hemolib.workflow.identify, "simulate", synthetic_simulate)
     monkeypatch.setattr(hemolib.identifiability.simulated, "simulate", synthetic_simulate)
 
-    def run(columns, *options):
+    def run(columns, *options, files=None):
         out = tmp_path / "report"
+        files = files or [str(synthetic_measurements(tmp_path, columns))]
         code = main(["identify", "--model", "windkessel",
-                     "--data", str(synthetic_measurements(tmp_path, columns)),
+                     *[item for f in files for item in ("--data", f)],
                      "--inflow", str(EXAMPLE / "inflow.csv"), *options, "--points", "5",
                      "--starts", "2", "--rounds", "0", "--workers", "1",
                      "--cache", str(tmp_path / "cache"), "--out", str(out), "--quiet"])
@@ -700,18 +702,41 @@ def test_a_sign_flipped_inflow_is_refused_before_it_is_simulated(tmp_path):
                  str(tmp_path / "cache"), "--out", str(tmp_path / "out"), "--quiet"]) != 0
 
 
-def test_the_studys_weights_are_warned_of_and_several_files_refused(tmp_path, capsys):
+def test_the_studys_weights_and_several_files_are_warned_of():
     from types import SimpleNamespace
 
     from hemolib.workflow.report import STUDY_WEIGHTS_WARNING, warnings_of
 
-    assert warnings_of(SimpleNamespace(errors={"measurement": {"kind": "study"}})) == [
-        STUDY_WEIGHTS_WARNING]
-    assert warnings_of(SimpleNamespace(errors={"measurement": {"kind": "absolute"}})) == []
+    one, two = (SimpleNamespace(files=("a.csv",) * n) for n in (1, 2))
+    assert warnings_of(SimpleNamespace(errors={"measurement": {"kind": "study"}},
+                                       measurements=one)) == [STUDY_WEIGHTS_WARNING]
+    assert warnings_of(SimpleNamespace(errors={"measurement": {"kind": "absolute"}},
+                                       measurements=one)) == []
     assert "depend on the units" in STUDY_WEIGHTS_WARNING and "--noise" in STUDY_WEIGHTS_WARNING
-    data = str(EXAMPLE / "patient.csv")
-    assert main(["identify", "--model", "windkessel", "--data", data, "--data", data,
-                 "--inflow", str(EXAMPLE / "inflow.csv"), "--out", str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err
-    assert "MeasurementError: 2 measurement files given" in err and "this hemolib reads one" in err
-    assert not (tmp_path / "out" / "summary.json").exists()
+    (several,) = warnings_of(SimpleNamespace(errors={"measurement": {"kind": "absolute"}},
+                                             measurements=two))
+    assert several.startswith("2 measurement files are taken as synchronised")
+
+
+def test_two_files_of_other_samplings_are_analysed_together(synthetic, tmp_path, capsys):
+    """MPA pressure over 2 beats at 100 samples per beat in one file, LPA flow at 16 frames in
+    another, both noise-free with sds given: one analysis of both columns at their own times,
+    the truth inside every interval, the files named and their synchronisation warned of."""
+    times = np.arange(200) * PERIOD / 100
+    values = synthetic_series(np.array(list(TRUTH.values())), times)["P1"][0]
+    frames = _write(tmp_path / "catheter.csv", "t [s], P1 [mmHg]\n" + "\n".join(
+        f"{t:.5f}, {v:.8g}" for t, v in zip(times, values)) + "\n")
+    flow = synthetic_measurements(tmp_path, ["Q2"], frames=16, name="mri")
+    code, out = synthetic(None, "--noise", "P1=0.5mmHg", "--noise", "Q2=0.5mL/s",
+                          files=[str(frames), str(flow)])
+    printed = capsys.readouterr().out
+    assert code == 0 and "warning: 2 measurement files are taken as synchronised" in printed
+    record, _ = _report(out, {"fit.png", "profiles.png"})
+    assert record["measurements"]["files"] == [str(frames), str(flow)]
+    assert record["measurements"]["series"]["P1"]["samples"] == 200
+    assert record["measurements"]["series"]["Q2"]["samples"] == 16
+    for row in record["parameters"]:
+        if row["class"] == "identifiable":
+            low, high = row["ci"]["0.999"]
+            assert low <= TRUTH[row["name"]] <= high, row["name"]
+    assert set(record["fit_quality"]) == {"P1", "Q2"}

@@ -11,7 +11,7 @@ import pytest
 from hemolib import MeasurementError
 from hemolib.datasets import load_dataset
 from hemolib.measurements import (analysis_instants, check_period, parse_noise, periodic_fit,
-                                  read_inflow, read_measurements)
+                                  read_inflow, read_measurement_files, read_measurements)
 from hemolib.simulator.inflow import inflow_samples
 from hemolib.simulator.settings import preset
 
@@ -60,9 +60,9 @@ def test_units_convert_by_their_definitions(tmp_path):
                  *(y / f for f in factors.values()))
     m = read_measurements(path, T)
     assert m.outputs == ("P1", "P2", "P3", "Q2", "Q3", "A1", "A2", "A3")
-    assert m.units == {"t": "ms"} | {h[:2]: h[4:-1] for h in factors}
-    np.testing.assert_allclose(m.times, t, rtol=1e-12)
+    assert m.units == {h[:2]: h[4:-1] for h in factors}
     for qoi, samples in m.samples.items():
+        np.testing.assert_allclose(m.times[qoi], t, rtol=1e-12)
         np.testing.assert_allclose(samples, y, rtol=1e-9, err_msg=qoi)
 
 
@@ -120,7 +120,7 @@ def test_noise_is_kept_with_the_series(tmp_path):
     m = read_measurements(path, T, noise="P1=2mmHg, Q2=5%")
     assert m.noise == {"P1": ("absolute", 2.0), "Q2": ("relative", 0.05)}
     summary = m.describe()
-    assert summary["period"] == T and summary["samples"] == 32
+    assert summary["period"] == T and summary["series"]["P1"]["samples"] == 32
     assert summary["series"]["Q2"]["file unit"] == "mL/s"
     assert summary["noise"]["Q2"] == {"kind": "relative", "sd": 0.05}
     with pytest.raises(MeasurementError, match="noise is given for A3, which .*m.csv.* does not"):
@@ -293,5 +293,34 @@ def test_sparse_uneven_frames_with_a_gap_are_read_as_they_are(tmp_path):
     t = np.array([0.0, 0.1, 0.18, 0.3, 0.41, 0.5, 0.72, 0.8])
     path = write(tmp_path / "m.csv", "t [s], Q2 [mL/s]", t, signal(t))
     m = read_measurements(path, T)
-    np.testing.assert_allclose(m.times, t)
+    np.testing.assert_allclose(m.times["Q2"], t)
     np.testing.assert_allclose(m.samples["Q2"], signal(t), rtol=1e-11)
+
+
+def test_several_files_are_one_set_of_columns_each_at_its_own_times(tmp_path):
+    """A catheter pressure over 2 beats at 200 Hz in kPa and MRI flows at 20 frames in L/min:
+    every column keeps its file, unit and times; noise applies across files; a quantity in
+    two files and noise of an unmeasured one are refused."""
+    t_p, t_q = np.arange(360) / 200, np.arange(20) * T / 20
+    pressure = write(tmp_path / "catheter.csv", "t [s], P1 [kPa]", t_p, signal(t_p) / 7.5)
+    flows = write(tmp_path / "mri.csv", "t [ms], Q2 [L/min], Q3 [L/min]", 1000 * t_q,
+                  signal(t_q), signal(t_q))
+    m = read_measurement_files([pressure, flows], T, noise="P1=2%, Q3=0.1L/min")
+    assert m.outputs == ("P1", "Q2", "Q3") and m.files == (pressure, flows)
+    assert m.sources == {"P1": pressure, "Q2": flows, "Q3": flows}
+    np.testing.assert_allclose(m.times["P1"], t_p)
+    np.testing.assert_allclose(m.times["Q3"], t_q, rtol=1e-12)
+    assert m.noise == {"P1": ("relative", 0.02), "Q3": ("absolute", pytest.approx(100 / 60))}
+    summary = m.describe()
+    assert summary["files"] == [str(pressure), str(flows)]
+    assert summary["series"]["P1"] | {"range": None} == {
+        "file": str(pressure), "file unit": "kPa", "samples": 360, "range": None}
+    observation = m.observation(analysis_instants(T))
+    np.testing.assert_allclose(observation.columns["Q2"].times, t_q, rtol=1e-12)
+    with pytest.raises(MeasurementError, match="Q2 is measured in both .*mri.csv.* and "
+                                               ".*again.csv.*give each quantity in one file"):
+        read_measurement_files([flows, write(tmp_path / "again.csv", "t [s], Q2 [mL/s]", t_q,
+                                             signal(t_q))], T)
+    with pytest.raises(MeasurementError, match="noise is given for A2, which .*catheter.csv.*, "
+                                               ".*mri.csv.* do not measure"):
+        read_measurement_files([pressure, flows], T, noise="A2=1%")

@@ -123,7 +123,7 @@ def test_the_shipped_examples_generating_sds_are_recovered():
                             data.outputs)
     observation = observation_of(setup, data, validation)
     run = simulate("windkessel", example.TRUTH, inflow=setup.samples, settings=setup.settings)
-    clean = {q: run.midpoint(q, data.times) for q in data.outputs}
+    clean = {q: run.midpoint(q, data.times[q]) for q in data.outputs}
 
     def fit(problem, previous):
         return fit_mle(problem, n_starts=4 if previous is None else 2, seed=0,
@@ -132,7 +132,7 @@ def test_the_shipped_examples_generating_sds_are_recovered():
     ratios = []
     for seed in range(20):
         noisy = noisy_data(clean, MeasurementNoise("relative", example.NOISE), seed)
-        columns = {q: Column(q, data.times, noisy[q]) for q in data.outputs}
+        columns = {q: Column(q, data.times[q], noisy[q]) for q in data.outputs}
         found = estimated_noise(design, dataclasses.replace(observation, columns=columns), {}, fit)
         ratios.append([found.sd[q] / (example.NOISE * np.max(np.abs(clean[q])))
                        for q in data.outputs])

@@ -54,7 +54,8 @@ from scipy.stats import chi2
 from ..datasets import load_dataset
 from ..errors import HemolibError, MeasurementError, ParameterError
 from ..identifiability.intervals import level_delta
-from ..measurements import Measurements, analysis_instants, check_period, read_measurements
+from ..measurements import (Measurements, analysis_instants, check_period,
+                            read_measurement_files)
 from ..observation import Observation
 from ..network import Network
 from ..parameters import ParameterSpace, check_model, parameter_space
@@ -447,7 +448,7 @@ def fit_quality(data: Measurements, simulation: SimulationResult,
     weights) and rms / sd."""
     out = {}
     for qoi, measured in data.samples.items():
-        simulated = simulation.midpoint(qoi, data.times)
+        simulated = simulation.midpoint(qoi, data.times[qoi])
         rms = float(np.sqrt(np.mean((measured - simulated) ** 2)))
         level = None if sd is None else float(sd[qoi])
         out[qoi] = {"rms": rms, "sd": level, "ratio": None if level is None else rms / level}
@@ -572,7 +573,8 @@ def confirm_step(result, design, observation: Observation, noise, levels: Sequen
     return confirm(result, design, data, whitening, levels, **options)
 
 
-def identify(model: str, measurements: str | os.PathLike | Measurements, *,
+def identify(model: str,
+             measurements: str | os.PathLike | Sequence[str | os.PathLike] | Measurements, *,
              inflow: None | str | os.PathLike | np.ndarray = None,
              network: None | str | os.PathLike | Network = None,
              bounds: None | str | os.PathLike | Mapping = None,
@@ -588,9 +590,11 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
     ----------
     model : {"windkessel", "structured-tree"}
         Outflow boundary condition.
-    measurements : path or Measurements
-        A measurements CSV (:func:`hemolib.measurements.read_measurements`;
-        its period is the inflow's) or data already read.
+    measurements : path, sequence of paths or Measurements
+        A measurements CSV or several (each with its own time column, units and
+        sampling, a quantity in one of them; taken as synchronised:
+        :func:`hemolib.measurements.read_measurement_files`; their period is the
+        inflow's) or data already read.
     inflow : None, path or array, optional
         MPA inflow as for :func:`hemolib.simulate`; a CSV ``t [s], Q1 [mL/s]``
         sets the period. Default the built-in pulse (period 0.9 s).
@@ -663,8 +667,8 @@ def identify(model: str, measurements: str | os.PathLike | Measurements, *,
         check_period(measurements.period, setup.settings.period)
         data = measurements
     else:
-        data = read_measurements(measurements, setup.settings.period,
-                                 None if study_noise else noise)
+        data = read_measurement_files(measurements, setup.settings.period,
+                                      None if study_noise else noise)
     outputs = data.outputs
     train, validation = setup.ensembles(ensembles, cache, workers=workers, progress=progress,
                                         executor=executor)

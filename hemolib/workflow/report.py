@@ -192,10 +192,19 @@ STUDY_WEIGHTS_WARNING = ("--noise study: the study's weights (sigma^2 = each col
 """What an identification with the study's weights warns of."""
 
 
+SYNCHRONISED_WARNING = ("{files} measurement files are taken as synchronised (t = 0 at the same "
+                        "point of the beat in each); an offset between their recordings is not "
+                        "estimated and would bias the phase between their quantities")
+"""What an identification from several files warns of."""
+
+
 def warnings_of(result) -> list[str]:
     """What the command line and summary.json warn of: the study's weights where they were
-    asked for (:data:`STUDY_WEIGHTS_WARNING`)."""
-    return [STUDY_WEIGHTS_WARNING] if result.errors["measurement"]["kind"] == "study" else []
+    asked for (:data:`STUDY_WEIGHTS_WARNING`), several files taken as synchronised
+    (:data:`SYNCHRONISED_WARNING`)."""
+    out = [STUDY_WEIGHTS_WARNING] if result.errors["measurement"]["kind"] == "study" else []
+    files = len(result.measurements.files)
+    return out + ([SYNCHRONISED_WARNING.format(files=files)] if files > 1 else [])
 
 
 def _format(value) -> str:
@@ -249,7 +258,7 @@ def plot_fit(result):
         quantity = parse_qoi(qoi)[0]
         unit = data.units[qoi]
         factor = unit_factor(quantity, unit)  # file unit -> hemolib's
-        t_data = np.mod(data.times, period)
+        t_data = np.mod(data.times[qoi], period)
         ax.plot(t_data, data.samples[qoi] / factor, ".", ms=3, color="0.3", label="measured")
         ax.plot(simulation.t, simulation.midpoint(qoi) / factor, color="C3",
                 lw=1.4, label="PDE at the estimate")
@@ -578,7 +587,8 @@ def write_report(result, out: str | os.PathLike) -> Path:
         (out / LOG).unlink(missing_ok=True)
     page = out / "report.md"
     atomic_write_text(page, report_markdown(record, drawn,
-                                            _comments(Path(result.measurements.source)),
+                                            [line for f in result.measurements.files
+                                             for line in _comments(Path(f))],
                                             not_drawn))
     return page
 
