@@ -45,6 +45,7 @@ benchmark: $(STAMP)
 	$(PY) benchmarks/profile_speed.py
 	$(PY) benchmarks/coverage_speed.py
 	$(PY) benchmarks/identify_speed.py
+	$(PY) benchmarks/observation_speed.py
 
 # where a simulation's time goes: benchmarks/where_time_goes.json and the table of docs/speed.md
 profile: $(STAMP)
