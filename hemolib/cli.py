@@ -253,7 +253,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
                           fixed=_parse_fixed(args.fix), ensembles=args.ensembles,
                           cache=args.cache, n_points=args.points, n_starts=args.starts,
                           max_rounds=args.rounds, workers=workers, executor=executor,
-                          progress=not args.quiet, confirm=not args.no_confirm)
+                          progress=not args.quiet, confirm=not args.no_confirm,
+                          beat_normalise=args.beat_normalise)
     page = write_report(result, args.out)
     for warning in warnings_of(result):
         print(f"warning: {warning}")
@@ -504,6 +505,9 @@ def _add_identify(sub: argparse._SubParsersAction) -> None:
                        help="measurements: 't [s]' and any of P1, A1, P2, Q2, A2, P3, Q3, A3 with "
                             "units, e.g. 't [s], P1 [mmHg], Q2 [mL/s]'; repeated for several "
                             "files (each quantity in one, taken as synchronised)")
+    ident.add_argument("--beat-normalise", action="append", default=[], metavar="FILE.csv",
+                       help="a --data file recorded at another heart rate: its beats are scaled "
+                            "to the inflow's period (repeated; otherwise refused)")
     ident.add_argument("--inflow", metavar="FILE.csv",
                        help="MPA inflow 't [s], Q1 [mL/s]' over one beat (its period is the "
                             "measurements'); default the built-in 0.9 s pulse")

@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import csv
 import re
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from os import PathLike
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -149,9 +149,12 @@ class Measurements:
     units : dict
         {qoi: unit as written in its file}.
     times : dict
-        {qoi: (n_q,) sample times [s] in its file}.
+        {qoi: (n_q,) sample times [s]: its file's, times its time scale}.
     samples : dict
         {qoi: (n_q,) values} in mmHg, mL/s or cm^2, in the files' column order.
+    time_scales : dict
+        {qoi: factor} of the columns whose file's beat was normalised to the period
+        (:func:`read_measurements` with ``normalise``).
     """
 
     period: float
@@ -160,6 +163,7 @@ class Measurements:
     units: dict[str, str]
     times: dict[str, np.ndarray]
     samples: dict[str, np.ndarray]
+    time_scales: dict[str, float] = field(default_factory=dict)
 
     @property
     def outputs(self) -> tuple[str, ...]:
@@ -203,7 +207,8 @@ class Measurements:
     def describe(self) -> dict:
         """Plain data: files, period [s], each column's file, unit, samples and range."""
         series = {qoi: {"file": str(self.sources[qoi]), "file unit": self.units[qoi],
-                        "samples": int(y.size), "range": [float(y.min()), float(y.max())]}
+                        "samples": int(y.size), "range": [float(y.min()), float(y.max())],
+                        "time scale": self.time_scales.get(qoi, 1.0)}
                   for qoi, y in self.samples.items()}
         noise = {qoi: {"kind": kind, "sd": sd} for qoi, (kind, sd) in self.noise.items()}
         return {"files": [str(f) for f in self.files], "period": self.period,
@@ -211,8 +216,8 @@ class Measurements:
 
 
 def read_measurements(path: str | PathLike, period: float,
-                      noise: str | Sequence[str] | Mapping[str, str] | None = None
-                      ) -> Measurements:
+                      noise: str | Sequence[str] | Mapping[str, str] | None = None,
+                      normalise: bool = False) -> Measurements:
     """Read measured waveforms from a CSV file (format, units: the module docstring).
 
     Parameters
@@ -223,43 +228,65 @@ def read_measurements(path: str | PathLike, period: float,
         Cardiac period T [s], e.g. the inflow's (:func:`read_inflow`).
     noise : str or sequence of str, optional
         Noise standard deviations of measured columns, as :func:`parse_noise` reads them.
+    normalise : bool
+        The file's beats are of another length than ``period`` (recorded at
+        another heart rate): its times are scaled by the factor that makes its
+        span (t_n - t_1 plus the median spacing) the nearest whole number of
+        periods, instead of refusing a span of other beats.
 
     Raises :class:`MeasurementError` for a bad file, fewer than :data:`MIN_MEASURED`
-    samples, samples that do not span whole periods, or noise of a column it lacks.
+    samples, samples that do not span whole periods (unless ``normalise``), or noise
+    of a column it lacks.
     """
     period = _period(period)
     columns, units, where = _read_table(path, MEASURABLE, MEASUREMENTS_EXAMPLE)
     names = [name for name in columns if name != "t"]
-    if columns["t"].size < MIN_MEASURED:
-        raise MeasurementError(f"{where}: {columns['t'].size} sample; at least {MIN_MEASURED} "
-                               "are needed")
-    _check_whole_cycles(columns["t"], period, where)
+    t = columns["t"]
+    if t.size < MIN_MEASURED:
+        raise MeasurementError(f"{where}: {t.size} sample; at least {MIN_MEASURED} are needed")
+    scale = 1.0
+    if normalise:
+        span = float(t[-1] - t[0] + np.median(np.diff(t)))
+        scale = max(1, round(span / period)) * period / span
+        t = t * scale
+    _check_whole_cycles(t, period, where)
     read = Measurements(period, {}, {name: Path(path) for name in names},
-                        {name: units[name] for name in names},
-                        {name: columns["t"] for name in names},
-                        {name: columns[name] for name in names})
+                        {name: units[name] for name in names}, {name: t for name in names},
+                        {name: columns[name] for name in names},
+                        {name: scale for name in names} if normalise else {})
     return read.with_noise(noise)
 
 
 def read_measurement_files(paths: str | PathLike | Sequence[str | PathLike], period: float,
-                           noise: str | Sequence[str] | Mapping[str, str] | None = None
-                           ) -> Measurements:
+                           noise: str | Sequence[str] | Mapping[str, str] | None = None,
+                           normalise: Sequence[str | PathLike] = ()) -> Measurements:
     """Read one measurements file or several (each with its own time column, units and
     sampling, read by :func:`read_measurements`) as one set of columns of the same beat.
 
     The files are taken as synchronised: t = 0 at the same point of the beat in each.
+    Those named in ``normalise`` (recorded at another heart rate) have their beats
+    scaled to the period.
 
     Raises
     ------
     MeasurementError
-        For a bad file, a quantity measured in two files, or noise of a quantity none
-        measures.
+        For a bad file, a quantity measured in two files, noise of a quantity none
+        measures, or a file to normalise that is not read.
     """
     paths = [paths] if isinstance(paths, (str, PathLike)) else list(paths)
     if not paths:
         raise MeasurementError("no measurements file given")
-    parts = [read_measurements(path, period) for path in paths]
-    merged: dict[str, dict] = {"sources": {}, "units": {}, "times": {}, "samples": {}}
+    read = {Path(p).resolve() for p in paths}
+    stray = [str(p) for p in normalise if Path(p).resolve() not in read]
+    if stray:
+        raise MeasurementError(f"{', '.join(stray)} {'is' if len(stray) == 1 else 'are'} to be "
+                               "normalised to the period but not among the measurements files "
+                               f"({', '.join(str(p) for p in paths)})")
+    scaled = {Path(p).resolve() for p in normalise}
+    parts = [read_measurements(path, period, normalise=Path(path).resolve() in scaled)
+             for path in paths]
+    merged: dict[str, dict] = {"sources": {}, "units": {}, "times": {}, "samples": {},
+                               "time_scales": {}}
     for part in parts:
         for qoi in part.outputs:
             if qoi in merged["sources"]:
@@ -267,7 +294,8 @@ def read_measurement_files(paths: str | PathLike | Sequence[str | PathLike], per
                     f"{qoi} is measured in both {str(merged['sources'][qoi])!r} and "
                     f"{str(part.sources[qoi])!r}; give each quantity in one file")
             for name in merged:
-                merged[name][qoi] = getattr(part, name)[qoi]
+                if qoi in getattr(part, name):
+                    merged[name][qoi] = getattr(part, name)[qoi]
     return Measurements(parts[0].period, {}, **merged).with_noise(noise)
 
 
@@ -282,7 +310,8 @@ def _check_whole_cycles(t: np.ndarray, period: float, where: str) -> None:
         raise MeasurementError(f"{where}: the samples span {span:.4g} s, {span / period:.3g} periods "
                                f"of {period:g} s (the inflow's); a measurements file holds whole "
                                "cycles of the inflow's period: check the inflow file and the "
-                               "time column")
+                               "time column, or scale a recording of another heart rate to it "
+                               "(--beat-normalise FILE, normalise=)")
 
 
 def parse_noise(spec: str | Sequence[str] | Mapping[str, str]) -> dict[str, tuple[str, float]]:

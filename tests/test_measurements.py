@@ -287,6 +287,23 @@ def test_samples_of_another_period_than_the_inflows_are_refused(tmp_path):
     assert read_measurements(path, 0.95).period == 0.95
 
 
+def test_a_beat_of_another_heart_rate_is_normalised_to_the_period_by_name(tmp_path):
+    """Two beats of 0.95 s at 40 samples each, read against 0.9 s with normalise: times
+    scaled by 0.9/0.95, the factor recorded; a file to normalise that is not read is an
+    error."""
+    t = np.arange(80) * 0.95 / 40
+    path = write(tmp_path / "m.csv", "t [s], P1 [mmHg]", t, signal(t * 0.9 / 0.95))
+    m = read_measurements(path, 0.9, normalise=True)
+    np.testing.assert_allclose(m.times["P1"], t * 0.9 / 0.95, rtol=1e-12)
+    assert m.time_scales == {"P1": pytest.approx(0.9 / 0.95)}
+    assert m.describe()["series"]["P1"]["time scale"] == pytest.approx(0.9 / 0.95)
+    both = read_measurement_files([path], 0.9, normalise=[path])
+    np.testing.assert_array_equal(both.times["P1"], m.times["P1"])
+    with pytest.raises(MeasurementError, match="other.csv is to be normalised to the period "
+                                               "but not among the measurements files"):
+        read_measurement_files([path], 0.9, normalise=[tmp_path / "other.csv"])
+
+
 def test_sparse_uneven_frames_with_a_gap_are_read_as_they_are(tmp_path):
     """8 uneven frames of one beat with a gap: kept at their own times (the observation model
     maps the model to them)."""
@@ -314,7 +331,8 @@ def test_several_files_are_one_set_of_columns_each_at_its_own_times(tmp_path):
     summary = m.describe()
     assert summary["files"] == [str(pressure), str(flows)]
     assert summary["series"]["P1"] | {"range": None} == {
-        "file": str(pressure), "file unit": "kPa", "samples": 360, "range": None}
+        "file": str(pressure), "file unit": "kPa", "samples": 360, "range": None,
+        "time scale": 1.0}
     observation = m.observation(analysis_instants(T))
     np.testing.assert_allclose(observation.columns["Q2"].times, t_q, rtol=1e-12)
     with pytest.raises(MeasurementError, match="Q2 is measured in both .*mri.csv.* and "

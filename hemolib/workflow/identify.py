@@ -583,7 +583,8 @@ def identify(model: str,
              cache: str | os.PathLike = "results/ensembles", n_points: int = 31,
              n_starts: int = 10, max_rounds: int = 6, workers: int | None = None,
              executor=None, progress: bool = True, seed: int = 0,
-             confirm: bool = True) -> Identification:
+             confirm: bool = True,
+             beat_normalise: Sequence[str | os.PathLike] = ()) -> Identification:
     """Which parameters a patient's measurements identify, and their calibrated values.
 
     Parameters
@@ -637,6 +638,9 @@ def identify(model: str,
         Show progress bars.
     seed : int
         Seed of the fits' random starts.
+    beat_normalise : sequence of paths
+        Measurements files recorded at another heart rate: their beats are scaled
+        to the inflow's period (otherwise a file of other beats is refused).
     confirm : bool
         Confirm the classes and interval ends with the PDE (the simulator's runs
         cached under ``cache/pde_runs``); False: the emulator screen's answer.
@@ -668,7 +672,7 @@ def identify(model: str,
         data = measurements
     else:
         data = read_measurement_files(measurements, setup.settings.period,
-                                      None if study_noise else noise)
+                                      None if study_noise else noise, beat_normalise)
     outputs = data.outputs
     train, validation = setup.ensembles(ensembles, cache, workers=workers, progress=progress,
                                         executor=executor)
