@@ -62,8 +62,7 @@ def periodic_interpolation(period: float, instants: np.ndarray, times: np.ndarra
     instants, times = np.asarray(instants, dtype=float), np.asarray(times, dtype=float)
     m = instants.size
     spacing = period / m
-    if m < 2 or np.ptp(np.diff(instants) - spacing) > 1e-9 * period or abs(
-            np.mean(np.diff(instants)) - spacing) > 1e-9 * period:
+    if m < 2 or np.max(np.abs(np.diff(instants) - spacing)) > 1e-9 * period:
         raise MeasurementError(f"the model's {m} instants are not evenly spaced over one cycle of "
                                f"{period:g} s; the observation model interpolates from such a grid")
     if not 0.0 <= window < period:
@@ -141,6 +140,10 @@ class Observation:
         column = self.columns[qoi]
         return periodic_interpolation(self.period, self.instants, column.times, column.window)
 
+    def stacked_operator(self, outputs: Sequence[str]) -> np.ndarray:
+        """Block-diagonal H of the concatenated samples of ``outputs``."""
+        return scipy.linalg.block_diag(*(self.operator(q) for q in self._check(outputs)))
+
     def samples(self, outputs: Sequence[str]) -> list[np.ndarray]:
         """The raw samples of ``outputs``, one array per quantity."""
         return [self.columns[q].samples for q in self._check(outputs)]
@@ -159,10 +162,12 @@ class Observation:
         """(n, n) Cov(e) of the concatenated samples of ``outputs``: the samples' noise
         ``variances`` (n,), plus H ``emulator`` H^T ((T q, T q) at the instants, or None)
         plus the interpolation errors' second moment."""
-        outputs = self._check(outputs)
+        return self._covariance(variances, outputs, emulator, self.stacked_operator(outputs))
+
+    def _covariance(self, variances, outputs, emulator, operator) -> np.ndarray:
+        """:meth:`covariance` with the stacked operator already built."""
         sigma = np.diag(np.asarray(variances, dtype=float))
         if emulator is not None:
-            operator = scipy.linalg.block_diag(*(self.operator(q) for q in outputs))
             sigma += operator @ emulator @ operator.T
         interpolation = self.interpolation_covariance(outputs)
         return sigma if interpolation is None else sigma + interpolation
@@ -177,11 +182,10 @@ class Observation:
         resolved direction (rank of H^T Cov^-1 H: min(samples, instants) per
         quantity when the phases are distinct).
         """
-        outputs = self._check(outputs)
         samples = np.concatenate(self.samples(outputs))
-        factor = scipy.linalg.cho_factor(self.covariance(variances, outputs, emulator),
+        operator = self.stacked_operator(outputs)
+        factor = scipy.linalg.cho_factor(self._covariance(variances, outputs, emulator, operator),
                                          lower=True)
-        operator = scipy.linalg.block_diag(*(self.operator(q) for q in outputs))
         information = operator.T @ scipy.linalg.cho_solve(factor, operator)
         projected = operator.T @ scipy.linalg.cho_solve(factor, samples)
         values, vectors = np.linalg.eigh(0.5 * (information + information.T))

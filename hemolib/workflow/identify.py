@@ -705,10 +705,11 @@ def identify(model: str,
     design_pde = pde_design(setup, outputs, Path(cache) / "pde_runs") if confirm else None
     if confirm:
         if not study_noise:  # the simulator's own estimate, at its MLE
-            noise_fits["pde"] = estimated_noise(design_pde, observation, given_sd, lambda problem,
-                                                previous: pde_mle(problem, mle_candidates(full)
-                                                                  if previous is None else
-                                                                  [previous], n_fits=1).theta)
+            def pde_fit(problem, previous):
+                starts = mle_candidates(full) if previous is None else [previous]
+                return pde_mle(problem, starts, n_fits=1).theta
+
+            noise_fits["pde"] = estimated_noise(design_pde, observation, given_sd, pde_fit)
             measurement, pde_dof = _noise_model(noise_fits["pde"])
         else:
             pde_dof = None
