@@ -241,6 +241,21 @@ def _parse_noise(items: list[str]):
     return STUDY_NOISE if items == [STUDY_NOISE] else items or None
 
 
+def _parse_windows(items: list[str]) -> dict[str, float]:
+    """``["mri.csv=0.04"]`` -> {"mri.csv": 0.04} (frame windows [s] of measurements files)."""
+    out = {}
+    for item in items:
+        path, _, value = item.rpartition("=")
+        try:
+            out[path] = float(value)
+        except ValueError:
+            path = ""
+        if not path:
+            raise MeasurementError(f"--frame-window {item!r}: give FILE.csv=SECONDS, e.g. "
+                                   "mri.csv=0.04")
+    return out
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     from .workflow.identify import identify
     from .workflow.report import interval_text, warnings_of, write_report
@@ -254,7 +269,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
                           cache=args.cache, n_points=args.points, n_starts=args.starts,
                           max_rounds=args.rounds, workers=workers, executor=executor,
                           progress=not args.quiet, confirm=not args.no_confirm,
-                          beat_normalise=args.beat_normalise)
+                          beat_normalise=args.beat_normalise, synchronised=args.synchronised,
+                          frame_windows=_parse_windows(args.frame_window))
     page = write_report(result, args.out)
     for warning in warnings_of(result):
         print(f"warning: {warning}")
@@ -265,6 +281,10 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if result.confirmed and screen != list(result.identifiable):
         print(f"  the emulator screen called identifiable: {', '.join(screen) or 'none'}; "
               "the report shows the PDE's evidence")
+    for name, offset in result.offsets.items():
+        ends = [None if e is None else 1e3 * e for e in offset["intervals"][str(result.levels[0])]]
+        print(f"time offset of {name}: {1e3 * offset['estimate']:.1f} ms behind the inflow's "
+              f"clock ({100 * result.levels[0]:g} % interval {interval_text(ends)} ms)")
     if result.outcome == "none identifiable":
         print("nothing to calibrate: the report says which measurements could help")
     elif result.outcome == "calibrated":
@@ -504,7 +524,15 @@ def _add_identify(sub: argparse._SubParsersAction) -> None:
     ident.add_argument("--data", required=True, action="append", metavar="FILE.csv",
                        help="measurements: 't [s]' and any of P1, A1, P2, Q2, A2, P3, Q3, A3 with "
                             "units, e.g. 't [s], P1 [mmHg], Q2 [mL/s]'; repeated for several "
-                            "files (each quantity in one, taken as synchronised)")
+                            "files (each quantity in one; the first shares the inflow's clock, each "
+                            "further one's time offset is estimated)")
+    ident.add_argument("--synchronised", action="store_true",
+                       help="take several --data files as synchronised (t = 0 at the same point "
+                            "of the beat in each) instead of estimating their time offsets")
+    ident.add_argument("--frame-window", action="append", default=[], metavar="FILE.csv=SECONDS",
+                       help="each sample of a --data file averages the waveform over this "
+                            "window [s] (an MRI frame's acquisition time, e.g. the period / "
+                            "frames); repeated per file; default instantaneous samples")
     ident.add_argument("--beat-normalise", action="append", default=[], metavar="FILE.csv",
                        help="a --data file recorded at another heart rate: its beats are scaled "
                             "to the inflow's period (repeated; otherwise refused)")

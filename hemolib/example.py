@@ -9,6 +9,12 @@ in kPa, LPA and RPA flows in L/min. :func:`write_example` writes the files and
 simulates the training and validation ensembles of that inflow, so that the
 pipeline and ``python -m hemolib identify`` need not; ``data/example/`` holds
 the result.
+
+A second synthetic patient of the same inflow comes as two recordings
+(:data:`TWO_FILES`, :func:`write_two_files`): MRI flows of one beat at 20 frames,
+each averaging the flow over its frame (``mri.csv``, on the inflow's clock),
+and catheter pressure over 2 beats at 200 Hz whose clock runs an offset behind
+(``catheter.csv``), with other noise levels than the first's.
 """
 
 from __future__ import annotations
@@ -85,9 +91,67 @@ def write_measurements(path: str | os.PathLike, inflow: str | os.PathLike) -> Pa
     return Path(path)
 
 
+TWO_FILES = {
+    "truth": {"k1": 1.2e7, "k2": -25.0, "k3": 2.5e5, "Rp1": 1.2, "Rp2": 1.8, "Rd1": 11.0,
+              "Rd2": 8.5, "CT1": 0.2, "CT2": 0.3},
+    "mri": {"columns": {"Q2": "mL/s", "Q3": "mL/s"}, "frames": 20, "noise": 0.04},
+    "catheter": {"columns": {"P1": "mmHg"}, "rate": 200.0, "beats": 2, "noise": 0.015,
+                 "offset": 0.06},
+    "seed": 1,
+}
+"""The second patient: its parameters; the MRI file's frames of one beat (each the mean
+over its frame's window, period / frames), the catheter's sampling rate [Hz], beats and
+clock offset [s] (the sample it stamps t is the pressure at the inflow's t + offset); the
+noise sds relative to each noise-free series' maximum abs(y); the noise seed."""
+
+
+def write_two_files(folder: str | os.PathLike, inflow: str | os.PathLike) -> tuple[Path, Path]:
+    """Simulate :data:`TWO_FILES`' patient with ``inflow`` and write ``mri.csv`` and
+    ``catheter.csv`` (the samples from the full-resolution outputs by their trigonometric
+    interpolant, frames averaged over their windows) and ``two_files.json``."""
+    from .identifiability import MeasurementNoise, noisy_data
+    from .observation import periodic_interpolation
+    from .simulator import simulate
+
+    folder = Path(folder)
+    result = simulate(MODEL, TWO_FILES["truth"], inflow=inflow)
+    period = result.settings.period
+    mri, catheter = TWO_FILES["mri"], TWO_FILES["catheter"]
+    window = period / mri["frames"]
+    recordings = {
+        "mri": (np.arange(mri["frames"]) * window, 0.0, window),
+        "catheter": (np.arange(round(catheter["beats"] * period * catheter["rate"]))
+                     / catheter["rate"], catheter["offset"], 0.0)}
+    written = []
+    for index, (name, (t, offset, frame)) in enumerate(recordings.items()):
+        spec = TWO_FILES[name]
+        operator = periodic_interpolation(period, result.t, t + offset, frame)
+        clean = {q: operator @ result.midpoint(q) for q in spec["columns"]}
+        noisy = noisy_data(clean, MeasurementNoise("relative", spec["noise"]),
+                           TWO_FILES["seed"] + index)
+        columns = [t] + [noisy[q] / CONVERSIONS[parse_qoi(q)[0]][unit]
+                         for q, unit in spec["columns"].items()]
+        what = (f"{mri['frames']} MRI frames of one beat, each the mean over its "
+                f"{window * 1e3:.0f} ms window" if name == "mri" else
+                f"catheter samples at {catheter['rate']:g} Hz over {catheter['beats']} beats, "
+                "its clock not synchronised with the inflow's")
+        path = folder / f"{name}.csv"
+        _write_csv(path, ["t [s]"] + [f"{q} [{u}]" for q, u in spec["columns"].items()],
+                   np.column_stack(columns),
+                   ["SYNTHETIC patient, not clinical data: hemolib Windkessel model outputs at "
+                    "the parameters of two_files.json,",
+                    f"driven by inflow.csv: {what}, plus Gaussian noise of {spec['noise']:.1%} "
+                    f"of each series' maximum (seed {TWO_FILES['seed'] + index})."])
+        written.append(path)
+    record = {"synthetic": True, "model": MODEL, **TWO_FILES, "frame_window": window}
+    atomic_write_text(folder / "two_files.json", json.dumps(record, indent=2) + "\n")
+    return tuple(written)
+
+
 def write_example(folder: str | os.PathLike, ensembles: bool = True, workers: int | None = None,
                   progress: bool = True) -> Path:
-    """Write the example into ``folder``: ``inflow.csv``, ``patient.csv``, ``truth.json`` and,
+    """Write the example into ``folder``: ``inflow.csv``, ``patient.csv``, ``truth.json``, the
+    second patient's files (:func:`write_two_files`) and,
     with ``ensembles``, ``train.npz`` and ``validation.npz`` of the example's inflow
     (:data:`ENSEMBLE_SIZES`; resumable from ``*.store/`` folders)."""
     from .ensemble import run_ensemble
@@ -97,6 +161,7 @@ def write_example(folder: str | os.PathLike, ensembles: bool = True, workers: in
     folder.mkdir(parents=True, exist_ok=True)
     inflow = write_inflow(folder / "inflow.csv")
     write_measurements(folder / "patient.csv", inflow)
+    write_two_files(folder, inflow)
     record = {"synthetic": True, "model": MODEL, "truth": TRUTH, "inflow": INFLOW,
               "noise": {"relative": NOISE, "seed": SEED}, "columns": COLUMNS,
               "samples_per_cycle": SAMPLES_PER_CYCLE}
@@ -108,3 +173,53 @@ def write_example(folder: str | os.PathLike, ensembles: bool = True, workers: in
                          inflow=inflow, seed=seed, workers=workers, progress=progress,
                          out=folder / f"{split}.npz")
     return folder
+
+
+def truth_check(result, truth_file: str | os.PathLike, inflow: str | os.PathLike) -> dict:
+    """How an identification of a shipped synthetic patient compares with its truth.
+
+    Parameters
+    ----------
+    result : Identification
+        :func:`hemolib.identify` of the patient's files.
+    truth_file : path
+        Its ``truth.json`` or ``two_files.json``.
+    inflow : path
+        The inflow the patient was simulated with.
+
+    Returns
+    -------
+    dict
+        ``contains_truth`` {"step/name": whether the true value lies in the 99.9 %
+        interval} of the identifiable parameters, ``rms_over_generating_sd`` {qoi:
+        fit RMS / the sd the noise was drawn with} and ``offsets`` {file: {"true",
+        "estimate", "inside"}} (true offset [s] inside the 99.9 % interval; empty
+        for one file).
+    """
+    from .simulator import simulate
+
+    record = json.loads(Path(truth_file).read_text())
+    truth = record["truth"]
+    clean = simulate(record["model"], truth, inflow=inflow)
+    out = {"contains_truth": {}, "rms_over_generating_sd": {}, "offsets": {}}
+    for step, intervals in result.intervals.items():
+        classes = result.classes(step)
+        for name, by_level in intervals.items():
+            if classes[name] == "identifiable":
+                low, high = by_level[0.999]
+                out["contains_truth"][f"{step}/{name}"] = bool(
+                    (low is None or low <= truth[name]) and (high is None or truth[name] <= high))
+    files = {name: spec for name, spec in record.items()
+             if isinstance(spec, dict) and isinstance(spec.get("columns"), dict)}
+    for qoi, quality in (result.fit_quality or {}).items():
+        relative = next((spec["noise"] for spec in files.values() if qoi in spec["columns"]),
+                        None) or record["noise"]["relative"]
+        sd = relative * float(np.max(np.abs(clean.midpoint(qoi))))
+        out["rms_over_generating_sd"][qoi] = quality["rms"] / sd
+    for path, offset in result.offsets.items():
+        true = files.get(Path(path).stem, {}).get("offset", 0.0)
+        low, high = offset["intervals"]["0.999"]
+        out["offsets"][Path(path).name] = {
+            "true": true, "estimate": offset["estimate"],
+            "inside": bool((low is None or low <= true) and (high is None or true <= high))}
+    return out

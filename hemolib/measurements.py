@@ -155,6 +155,9 @@ class Measurements:
     time_scales : dict
         {qoi: factor} of the columns whose file's beat was normalised to the period
         (:func:`read_measurements` with ``normalise``).
+    windows : dict
+        {qoi: frame window [s]} of columns whose samples each average the waveform over
+        a window (MRI frames); the others are instantaneous.
     """
 
     period: float
@@ -164,6 +167,7 @@ class Measurements:
     times: dict[str, np.ndarray]
     samples: dict[str, np.ndarray]
     time_scales: dict[str, float] = field(default_factory=dict)
+    windows: dict[str, float] = field(default_factory=dict)
 
     @property
     def outputs(self) -> tuple[str, ...]:
@@ -201,14 +205,16 @@ class Measurements:
     def observation(self, instants: np.ndarray) -> Observation:
         """The :class:`~hemolib.observation.Observation` of these samples from the model's
         series at ``instants`` [s] (evenly spaced over the cycle, e.g. :func:`analysis_instants`)."""
-        columns = {q: Column(q, self.times[q], y) for q, y in self.samples.items()}
+        columns = {q: Column(q, self.times[q], y, self.windows.get(q, 0.0))
+                   for q, y in self.samples.items()}
         return Observation(self.period, np.asarray(instants, dtype=float), columns)
 
     def describe(self) -> dict:
         """Plain data: files, period [s], each column's file, unit, samples and range."""
         series = {qoi: {"file": str(self.sources[qoi]), "file unit": self.units[qoi],
                         "samples": int(y.size), "range": [float(y.min()), float(y.max())],
-                        "time scale": self.time_scales.get(qoi, 1.0)}
+                        "time scale": self.time_scales.get(qoi, 1.0),
+                        "frame window": self.windows.get(qoi, 0.0)}
                   for qoi, y in self.samples.items()}
         noise = {qoi: {"kind": kind, "sd": sd} for qoi, (kind, sd) in self.noise.items()}
         return {"files": [str(f) for f in self.files], "period": self.period,
@@ -257,36 +263,55 @@ def read_measurements(path: str | PathLike, period: float,
     return read.with_noise(noise)
 
 
+def _named_files(named, paths: Sequence, what: str) -> set[Path]:
+    """The resolved paths of ``named``, each one of the measurements files ``paths``."""
+    read = {Path(p).resolve() for p in paths}
+    stray = [str(p) for p in named if Path(p).resolve() not in read]
+    if stray:
+        raise MeasurementError(f"{', '.join(stray)} {'is' if len(stray) == 1 else 'are'} {what} "
+                               "but not among the measurements files "
+                               f"({', '.join(str(p) for p in paths)})")
+    return {Path(p).resolve() for p in named}
+
+
 def read_measurement_files(paths: str | PathLike | Sequence[str | PathLike], period: float,
                            noise: str | Sequence[str] | Mapping[str, str] | None = None,
-                           normalise: Sequence[str | PathLike] = ()) -> Measurements:
+                           normalise: Sequence[str | PathLike] = (),
+                           windows: Mapping[str | PathLike, float] | None = None
+                           ) -> Measurements:
     """Read one measurements file or several (each with its own time column, units and
     sampling, read by :func:`read_measurements`) as one set of columns of the same beat.
 
-    The files are taken as synchronised: t = 0 at the same point of the beat in each.
+    t = 0 is the start of the beat in each file: whether at the same point of the
+    beat is for the analysis to say (:func:`hemolib.identify` estimates the offsets).
     Those named in ``normalise`` (recorded at another heart rate) have their beats
-    scaled to the period.
+    scaled to the period; ``windows`` {file: frame window [s]} says that each
+    sample of a file averages the waveform over that window (an MRI frame's
+    acquisition time, e.g. T / frames).
 
     Raises
     ------
     MeasurementError
         For a bad file, a quantity measured in two files, noise of a quantity none
-        measures, or a file to normalise that is not read.
+        measures, a file to normalise or of a window that is not read, or a window
+        outside [0, period).
     """
     paths = [paths] if isinstance(paths, (str, PathLike)) else list(paths)
     if not paths:
         raise MeasurementError("no measurements file given")
-    read = {Path(p).resolve() for p in paths}
-    stray = [str(p) for p in normalise if Path(p).resolve() not in read]
-    if stray:
-        raise MeasurementError(f"{', '.join(stray)} {'is' if len(stray) == 1 else 'are'} to be "
-                               "normalised to the period but not among the measurements files "
-                               f"({', '.join(str(p) for p in paths)})")
-    scaled = {Path(p).resolve() for p in normalise}
+    scaled = _named_files(normalise, paths, "to be normalised to the period")
+    windows = dict(windows or {})
+    windowed = dict(zip(_named_files(list(windows), paths, "given a frame window"),
+                        windows.values()))
+    for path, window in windows.items():
+        if not 0.0 <= float(window) < period:
+            raise MeasurementError(f"the frame window of {path} is {window:g} s; it must lie in "
+                                   f"[0, {period:g}) s (the period)")
     parts = [read_measurements(path, period, normalise=Path(path).resolve() in scaled)
              for path in paths]
     merged: dict[str, dict] = {"sources": {}, "units": {}, "times": {}, "samples": {},
                                "time_scales": {}}
+    windows_of = {}
     for part in parts:
         for qoi in part.outputs:
             if qoi in merged["sources"]:
@@ -296,7 +321,10 @@ def read_measurement_files(paths: str | PathLike | Sequence[str | PathLike], per
             for name in merged:
                 if qoi in getattr(part, name):
                     merged[name][qoi] = getattr(part, name)[qoi]
-    return Measurements(parts[0].period, {}, **merged).with_noise(noise)
+            window = windowed.get(Path(part.sources[qoi]).resolve(), 0.0)
+            if window:
+                windows_of[qoi] = float(window)
+    return Measurements(parts[0].period, {}, **merged, windows=windows_of).with_noise(noise)
 
 
 def _check_whole_cycles(t: np.ndarray, period: float, where: str) -> None:

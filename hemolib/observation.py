@@ -43,7 +43,7 @@ RANK_TOLERANCE = 1e-10
 
 
 def periodic_interpolation(period: float, instants: np.ndarray, times: np.ndarray,
-                           window: float = 0.0) -> np.ndarray:
+                           window: float = 0.0, derivative: bool = False) -> np.ndarray:
     """(n, m) matrix of the trigonometric interpolation from m evenly spaced ``instants`` [s]
     of one cycle of ``period`` [s] to ``times`` [s] (any, taken modulo the period).
 
@@ -51,7 +51,8 @@ def periodic_interpolation(period: float, instants: np.ndarray, times: np.ndarra
     the Nyquist harmonic as a cosine), so it reproduces any waveform of fewer
     than m/2 harmonics exactly. With ``window`` w > 0 [s] each row is the
     interpolant's mean over [t - w/2, t + w/2] (harmonic j times
-    sinc(pi j w/T)), the value a frame acquired over w records.
+    sinc(pi j w/T)), the value a frame acquired over w records. With
+    ``derivative`` the rows give the interpolant's time derivative [1/s] instead.
 
     Raises
     ------
@@ -74,6 +75,8 @@ def periodic_interpolation(period: float, instants: np.ndarray, times: np.ndarra
         weights[-1] = 1.0  # the Nyquist harmonic, a cosine sampled at the instants
     weights *= np.sinc(harmonics * window / period)  # numpy's sinc(x) = sin(pi x)/(pi x)
     at_times = np.exp(2j * np.pi * np.outer(times, harmonics) / period) * weights
+    if derivative:
+        at_times *= 2j * np.pi * harmonics / period
     at_instants = np.exp(-2j * np.pi * np.outer(instants, harmonics) / period)
     return (at_times @ at_instants.T).real / m
 

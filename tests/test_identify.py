@@ -7,6 +7,7 @@ import csv
 import dataclasses
 import functools
 import json
+import re
 import shutil
 
 import numpy as np
@@ -380,11 +381,12 @@ def synthetic_simulate(model, params, inflow, settings, network, bounds,
                             **_fields(series, (3, 3, INSTANTS.size), lambda v: (v, 1)))
 
 
-def synthetic_measurements(folder, columns, frames: int = 20, name: str = "frames") -> object:
+def synthetic_measurements(folder, columns, frames: int = 20, name: str = "frames",
+                           offset: float = 0.0) -> object:
     """A measurements file of ``columns``: ``frames`` samples of one 0.8 s beat at TRUTH,
-    noise-free."""
+    noise-free; the sample stamped t taken at t + ``offset`` [s]."""
     times = np.arange(frames) * PERIOD / frames
-    values = synthetic_series(np.array(list(TRUTH.values())), times)
+    values = synthetic_series(np.array(list(TRUTH.values())), times + offset)
     header = ", ".join(["t [s]"] + [f"{q} [{QUANTITIES[q[0]][1]}]" for q in columns])
     rows = [", ".join([f"{t:.5f}"] + [f"{values[q][0, j]:.8g}" for q in columns])
             for j, t in enumerate(times)]
@@ -425,7 +427,7 @@ def synthetic(tmp_path, monkeypatch):
 SUMMARY_KEYS = {"model", "design", "outcome", "levels", "class_level", "measurements", "setup",
                 "errors", "noise", "warnings", "identifiable", "held", "held_source", "given",
                 "needs_values", "conditional", "advice", "parameters", "confirmation",
-                "fit_quality", "emulator_check", "simulation"}
+                "offsets", "fit_quality", "emulator_check", "simulation"}
 
 
 def _report(out, figures):
@@ -707,32 +709,55 @@ def test_the_studys_weights_and_several_files_are_warned_of():
 
     from hemolib.workflow.report import STUDY_WEIGHTS_WARNING, warnings_of
 
-    one, two = (SimpleNamespace(files=("a.csv",) * n) for n in (1, 2))
+    one, two = (SimpleNamespace(files=("a.csv", "b.csv")[:n]) for n in (1, 2))
     assert warnings_of(SimpleNamespace(errors={"measurement": {"kind": "study"}},
                                        measurements=one)) == [STUDY_WEIGHTS_WARNING]
     assert warnings_of(SimpleNamespace(errors={"measurement": {"kind": "absolute"}},
                                        measurements=one)) == []
     assert "depend on the units" in STUDY_WEIGHTS_WARNING and "--noise" in STUDY_WEIGHTS_WARNING
     (several,) = warnings_of(SimpleNamespace(errors={"measurement": {"kind": "absolute"}},
-                                             measurements=two))
+                                             measurements=two, offsets={}))
     assert several.startswith("2 measurement files are taken as synchronised")
+    assert warnings_of(SimpleNamespace(errors={"measurement": {"kind": "absolute"}},
+                                       measurements=two, offsets={"b.csv": {}})) == []
 
 
-def test_two_files_of_other_samplings_are_analysed_together(synthetic, tmp_path, capsys):
-    """MPA pressure over 2 beats at 100 samples per beat in one file, LPA flow at 16 frames in
-    another, both noise-free with sds given: one analysis of both columns at their own times,
-    the truth inside every interval, the files named and their synchronisation warned of."""
+TRUE_OFFSET = 0.043
+"""The time [s] by which the MRI file of the two-file tests runs behind the catheter's clock."""
+
+
+def _two_files(folder):
+    """A catheter file of MPA pressure over 2 beats at 100 samples per beat and an MRI file of
+    LPA flow at 16 frames whose clock runs :data:`TRUE_OFFSET` behind, both noise-free."""
     times = np.arange(200) * PERIOD / 100
     values = synthetic_series(np.array(list(TRUTH.values())), times)["P1"][0]
-    frames = _write(tmp_path / "catheter.csv", "t [s], P1 [mmHg]\n" + "\n".join(
+    catheter = _write(folder / "catheter.csv", "t [s], P1 [mmHg]\n" + "\n".join(
         f"{t:.5f}, {v:.8g}" for t, v in zip(times, values)) + "\n")
-    flow = synthetic_measurements(tmp_path, ["Q2"], frames=16, name="mri")
+    return catheter, synthetic_measurements(folder, ["Q2"], frames=16, name="mri",
+                                            offset=TRUE_OFFSET)
+
+
+def test_two_files_of_other_samplings_and_clocks_are_analysed_together(synthetic, tmp_path,
+                                                                     capsys):
+    """The two files with sds given: one analysis of both columns at their own times, the MRI
+    file's offset estimated as a nuisance and inside its intervals, the truth inside every
+    parameter interval, the files named, and no warning of synchronisation."""
+    catheter, flow = _two_files(tmp_path)
     code, out = synthetic(None, "--noise", "P1=0.5mmHg", "--noise", "Q2=0.5mL/s",
-                          files=[str(frames), str(flow)])
+                          files=[str(catheter), str(flow)])
     printed = capsys.readouterr().out
-    assert code == 0 and "warning: 2 measurement files are taken as synchronised" in printed
-    record, _ = _report(out, {"fit.png", "profiles.png"})
-    assert record["measurements"]["files"] == [str(frames), str(flow)]
+    assert code == 0 and "synchronised" not in printed
+    assert re.search(r"time offset of .*mri.csv: 43.0 ms behind the inflow's clock \(95 % "
+                     r"interval \[4\d.\d+, 4\d.\d+\] ms\)", printed), printed
+    record, page = _report(out, {"fit.png", "profiles.png"})
+    (offset,) = record["offsets"].values()
+    assert offset["quantities"] == ["Q2"] and offset["by"] == "pde"
+    assert abs(offset["estimate"] - TRUE_OFFSET) < 1e-3 * PERIOD
+    for level in ("0.95", "0.999"):
+        low, high = offset["intervals"][level]
+        assert low < TRUE_OFFSET < high and high - low < 0.05 * PERIOD, level
+    assert "## Time offsets" in page and "mri.csv" in page
+    assert record["measurements"]["files"] == [str(catheter), str(flow)]
     assert record["measurements"]["series"]["P1"]["samples"] == 200
     assert record["measurements"]["series"]["Q2"]["samples"] == 16
     for row in record["parameters"]:
@@ -740,3 +765,33 @@ def test_two_files_of_other_samplings_are_analysed_together(synthetic, tmp_path,
             low, high = row["ci"]["0.999"]
             assert low <= TRUTH[row["name"]] <= high, row["name"]
     assert set(record["fit_quality"]) == {"P1", "Q2"}
+    assert record["fit_quality"]["Q2"]["ratio"] < 0.2  # the samples compared on the inflow's clock
+
+
+def test_files_taken_as_synchronised_are_warned_of_and_misfit_an_offset(synthetic, tmp_path,
+                                                                        capsys):
+    """--synchronised: no offset estimated, the warning printed and in summary.json, and the
+    MRI flow's 43 ms offset left in its residuals (RMS several sds)."""
+    catheter, flow = _two_files(tmp_path)
+    code, out = synthetic(None, "--noise", "P1=0.5mmHg", "--noise", "Q2=0.5mL/s",
+                          "--synchronised", "--no-confirm", files=[str(catheter), str(flow)])
+    assert code == 0 and "warning: 2 measurement files are taken as synchronised" in (
+        capsys.readouterr().out)
+    record, _ = _report(out, {"fit.png", "profiles.png"})
+    assert record["offsets"] == {} and any("synchronised" in w for w in record["warnings"])
+    assert record["fit_quality"]["Q2"]["ratio"] > 3
+
+@pytest.mark.parametrize("window, message", [
+    ("mri.csv", "--frame-window 'mri.csv': give FILE.csv=SECONDS"),
+    ("mri.csv=fast", "--frame-window 'mri.csv=fast': give FILE.csv=SECONDS"),
+    (f"{EXAMPLE / 'patient.csv'}=0.04", "is given a frame window but not among the "
+                                        "measurements files"),
+])
+def test_bad_frame_windows_are_refused_before_anything_is_simulated(window, message, tmp_path,
+                                                                    capsys):
+    code = main(["identify", "--model", "windkessel", "--data", str(EXAMPLE / "mri.csv"),
+                 "--data", str(EXAMPLE / "catheter.csv"), "--frame-window", window,
+                 "--inflow", str(EXAMPLE / "inflow.csv"), "--ensembles", str(EXAMPLE),
+                 "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "out"), "--quiet"])
+    assert code != 0 and re.search(message, capsys.readouterr().err.replace("\n", " "))
+    assert not (tmp_path / "cache").exists()

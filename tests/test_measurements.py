@@ -332,7 +332,7 @@ def test_several_files_are_one_set_of_columns_each_at_its_own_times(tmp_path):
     assert summary["files"] == [str(pressure), str(flows)]
     assert summary["series"]["P1"] | {"range": None} == {
         "file": str(pressure), "file unit": "kPa", "samples": 360, "range": None,
-        "time scale": 1.0}
+        "time scale": 1.0, "frame window": 0.0}
     observation = m.observation(analysis_instants(T))
     np.testing.assert_allclose(observation.columns["Q2"].times, t_q, rtol=1e-12)
     with pytest.raises(MeasurementError, match="Q2 is measured in both .*mri.csv.* and "
@@ -342,3 +342,23 @@ def test_several_files_are_one_set_of_columns_each_at_its_own_times(tmp_path):
     with pytest.raises(MeasurementError, match="noise is given for A2, which .*catheter.csv.*, "
                                                ".*mri.csv.* do not measure"):
         read_measurement_files([pressure, flows], T, noise="A2=1%")
+
+
+def test_a_files_frame_window_reaches_its_columns_and_bad_windows_are_refused(tmp_path):
+    """--frame-window: the MRI file's columns average over T/20 in the observation (the other
+    file's stay instantaneous); a window of a file not read, or not in [0, T), is refused."""
+    t_p, t_q = np.arange(360) / 200, np.arange(20) * T / 20
+    pressure = write(tmp_path / "catheter.csv", "t [s], P1 [mmHg]", t_p, signal(t_p))
+    flows = write(tmp_path / "mri.csv", "t [s], Q2 [mL/s]", t_q, signal(t_q))
+    m = read_measurement_files([pressure, flows], T, windows={str(flows): T / 20})
+    assert m.windows == {"Q2": pytest.approx(T / 20)}
+    assert m.describe()["series"]["Q2"]["frame window"] == pytest.approx(T / 20)
+    observation = m.observation(analysis_instants(T))
+    assert observation.columns["Q2"].window == pytest.approx(T / 20)
+    assert observation.columns["P1"].window == 0.0
+    with pytest.raises(MeasurementError, match="other.csv is given a frame window but not "
+                                               "among the measurements files"):
+        read_measurement_files([pressure], T, windows={tmp_path / "other.csv": 0.04})
+    with pytest.raises(MeasurementError, match="frame window of .*mri.csv is 0.9 s; it must "
+                                               "lie in"):
+        read_measurement_files([pressure, flows], T, windows={flows: 0.9})

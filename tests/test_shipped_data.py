@@ -11,7 +11,7 @@ import pytest
 from helpers import relative_error
 from hemolib import parameter_space, simulate
 from hemolib.datasets import inflow_digest, load_dataset
-from hemolib.example import TRUTH, write_inflow, write_measurements
+from hemolib.example import TRUTH, TWO_FILES, write_inflow, write_measurements, write_two_files
 from hemolib.simulator.inflow import resolve_inflow
 from hemolib.simulator.settings import SolverSettings
 
@@ -66,3 +66,15 @@ def test_the_example_patient_is_reproduced_by_its_generator(tmp_path):
     assert patient.read_text() == (DATA / "example" / "patient.csv").read_text()
     truth = json.loads((DATA / "example" / "truth.json").read_text())
     assert truth["synthetic"] and truth["truth"] == TRUTH and truth["noise"]["seed"] == 0
+
+
+def test_the_two_file_patient_is_reproduced_by_its_generator(tmp_path):
+    """mri.csv, catheter.csv and two_files.json are exactly what :mod:`hemolib.example` writes;
+    the catheter covers 2 beats at 200 Hz, the MRI file 20 frames of one beat."""
+    mri, catheter = write_two_files(tmp_path, DATA / "example" / "inflow.csv")
+    for path in (mri, catheter, tmp_path / "two_files.json"):
+        assert path.read_text() == (DATA / "example" / path.name).read_text(), path.name
+    assert json.loads((tmp_path / "two_files.json").read_text())["truth"] == TWO_FILES["truth"]
+    rows = [line for line in catheter.read_text().splitlines() if line[0].isdigit()]
+    assert len(rows) == 2 * 0.8 * 200 and float(rows[1].split(",")[0]) == pytest.approx(0.005)
+    assert sum(line[0].isdigit() for line in mri.read_text().splitlines()) == 20

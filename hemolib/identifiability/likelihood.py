@@ -46,7 +46,10 @@ class Problem:
     model : object
         ``dim``, ``lower``, ``upper`` and ``evaluate(theta) -> (values, jacobian)``;
         optionally ``values(theta)``, used where the Jacobian is not needed, and
-        ``kernel(whitening)`` for the compiled optimiser.
+        ``kernel(whitening)`` for the compiled optimiser. A model whose series depend on
+        the data (``bind(data, whitening)``, e.g. an
+        :class:`~hemolib.identifiability.offsets.OffsetDesign`, whose time offsets are
+        fitted at every theta') is replaced by the model it binds.
     data : numpy.ndarray
         (n,) measurements, the design's blocks one after the other.
     whitening : numpy.ndarray
@@ -64,6 +67,10 @@ class Problem:
     theta_fixed: np.ndarray
     _last: dict = field(default_factory=dict, repr=False, compare=False)
     _shared: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if hasattr(self.model, "bind"):
+            object.__setattr__(self, "model", self.model.bind(self.data, self.whitening))
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """theta' (P,) from the free values ``x``."""

@@ -17,6 +17,7 @@ from ..errors import IdentifiabilityError
 from ..tasks import executor_scope
 from .likelihood import Problem, design_outputs, make_problem
 from .models import EmulatedDesign
+from .offsets import with_offsets
 from .noise import STUDY_ERRORS, ErrorModel
 from .optimize import Fit, fit_mle, jacobian_rank
 from .intervals import Interval
@@ -162,7 +163,8 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
                 subsets: dict | None = None, *, errors: ErrorModel = STUDY_ERRORS,
                 truths: dict | None = None, start_at_truth: bool = False,
                 fixed_at="full fit", options: ProfileOptions = ProfileOptions(), n_starts: int = 10, seed: int = 0,
-                local: Mapping | None = None, executor=None, progress: bool = True) -> dict:
+                local: Mapping | None = None, offsets=None, executor=None,
+                progress: bool = True) -> dict:
     """Profile likelihoods of several data sets for several designs and parameter subsets.
 
     For each data set and design the full model (all parameters free) is
@@ -207,6 +209,10 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
         those designs use the local emulators in their region, the measurement
         part of ``errors`` plus the local error covariance, and the local
         emulators' start as an extra start of the full fit.
+    offsets : Offsets, optional
+        Time offsets of some measured quantities (files not synchronised with the
+        inflow), concentrated out of every fit of a design that holds them
+        (:mod:`~hemolib.identifiability.offsets`).
     executor : concurrent.futures.Executor, optional
         Runs the problems in parallel (default: in this process).
     progress : bool
@@ -222,7 +228,7 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
     from tqdm.auto import tqdm
 
     plan = _StudyPlan(emulators.space, subsets, fixed_at, truths, start_at_truth)
-    plan.fit_designs(emulators, datasets, designs, errors, local or {}, n_starts, seed)
+    plan.fit_designs(emulators, datasets, designs, errors, local or {}, n_starts, seed, offsets)
     outcomes: dict = {}
     pending, first = list(plan.bases), True
     mapper = map if executor is None else executor.map
@@ -258,7 +264,8 @@ class _StudyPlan:
         self.truths, self.start_at_truth = truths, start_at_truth
         self.bases, self.fits, self.replaced, self.described, self.held = {}, {}, {}, {}, {}
 
-    def fit_designs(self, emulators, datasets, designs, errors, local, n_starts, seed) -> None:
+    def fit_designs(self, emulators, datasets, designs, errors, local, n_starts, seed,
+                    offsets=None) -> None:
         """The full problem of every data set and design, its multistart MLE, and the held
         problems {(key, design, subset, held at): choice}."""
         for key, data in datasets.items():
@@ -270,6 +277,7 @@ class _StudyPlan:
                 else:
                     model, error_model = refined.design(emulators), refined.errors(errors.measurement)
                     extra = (refined.start,)
+                model = with_offsets(model, offsets)
                 values, whitening = error_model.weighted(model.outputs, data)
                 self.bases[key, design] = base = make_problem(model, values, model.block_sizes,
                                                               whitening=whitening)

@@ -142,6 +142,11 @@ class Identification:
         The noise sds used: given and estimated, with the estimates' intervals
         (:meth:`~hemolib.identifiability.noise_estimate.NoiseEstimate.describe`),
         or ``{"kind": "study"}`` for the study's weights.
+    offsets : dict
+        {file: {"quantities", "estimate" [s], "by": "pde" | "screen", "screen" [s],
+        "intervals": {level: [lower, upper] s}}} of the files after the first: the time
+        by which each one's clock runs behind the inflow's (:func:`offset_record`); empty
+        for one file or files taken as synchronised.
     """
 
     model: str
@@ -167,6 +172,7 @@ class Identification:
     confirmed: dict = field(default_factory=dict)
     screen_intervals: dict = field(default_factory=dict)
     noise: dict = field(default_factory=dict)
+    offsets: dict = field(default_factory=dict)
 
     def classes(self, step: str = "full") -> dict[str, str]:
         """{parameter: identifiability class} of the ``"full"`` or ``"reduced"`` step: the
@@ -295,9 +301,11 @@ def _interpolation_variance(observation: Observation) -> dict[str, float]:
             for q in observation.outputs}
 
 
-def _residuals(design, observation: Observation):
-    """theta' -> {qoi: raw residuals y_q - H_q m_q(theta')} of a model of the columns."""
+def _residuals(model, observation: Observation):
+    """theta' -> {qoi: raw residuals y_q - H_q m_q(theta')} of the model of the columns that
+    ``model()`` gives (that of the last fit: time offsets fitted to its data)."""
     def residuals(theta):
+        design = model()
         blocks = np.split(design.values(theta), np.cumsum(design.block_sizes)[:-1])
         return {q: observation.columns[q].samples - observation.operator(q) @ block
                 for q, block in zip(design.outputs, blocks)}
@@ -323,19 +331,19 @@ def estimated_noise(design, observation: Observation, given: Mapping[str, float]
     from ..identifiability import ErrorModel, MeasurementNoise, make_problem
     from ..identifiability.noise_estimate import estimate_noise
 
-    fits = []
+    fits, problems = [], []
 
     def fit(sd):
         errors = ErrorModel(MeasurementNoise("absolute", dict(sd)))
         values, whitening = errors.weighted(design.outputs, observation)
-        problem = make_problem(design, values, design.block_sizes, whitening=whitening)
-        fits.append(fit_mle(problem, fits[-1] if fits else None))
+        problems.append(make_problem(design, values, design.block_sizes, whitening=whitening))
+        fits.append(fit_mle(problems[-1], fits[-1] if fits else None))
         return fits[-1]
 
     samples = {q: c.samples.size for q, c in observation.columns.items()}
-    return estimate_noise(fit, _residuals(design, observation), given,
+    return estimate_noise(fit, _residuals(lambda: problems[-1].model, observation), given,
                           _noise_start(observation), _interpolation_variance(observation),
-                          samples, design.dim)
+                          samples, design.dim + getattr(design, "nuisance", 0))
 
 
 def _noise_model(estimate) -> tuple:
@@ -383,6 +391,48 @@ def observation_of(setup: Setup, data: Measurements, validation) -> Observation:
         except HemolibError:
             continue
     return observation.with_errors(interpolation_errors(observation, runs)) if runs else observation
+
+
+def offsets_of(data: Measurements, observation: Observation, synchronised: bool = False):
+    """The time offsets of an analysis (:class:`~hemolib.identifiability.offsets.Offsets`):
+    one of each measurements file after the first (whose clock the inflow's is taken to be),
+    shifting the quantities it holds; None for one file or files taken as ``synchronised``."""
+    from ..identifiability.offsets import Offsets
+
+    files = data.files
+    if len(files) < 2 or synchronised:
+        return None
+    groups = tuple(tuple(q for q in data.outputs if data.sources[q] == f) for f in files[1:])
+    return Offsets(data.period, observation.instants, groups, tuple(str(f) for f in files[1:]))
+
+
+def offset_record(screen, deciding: Mapping[str, float], by: str, levels: Sequence[float],
+                  dof: float | None) -> dict:
+    """Plain data of the estimated offsets: the deciding fit's (``deciding`` {file: s}, ``by``
+    the PDE or the screen), the screen's estimate and its profile-likelihood intervals at
+    ``levels`` (every parameter re-fitted at each offset,
+    :func:`~hemolib.identifiability.offsets.offset_intervals`) of the screen's full step
+    ``screen`` (a StudyResult)."""
+    from ..identifiability import local_fit
+    from ..identifiability.offsets import offset_intervals
+
+    problem = screen.problem
+    found = offset_intervals(problem, screen.fit.theta, levels,
+                             [level_delta(level, dof) for level in levels],
+                             lambda held, start: local_fit(held, start[held.free]).theta)
+    groups = dict(zip(problem.model.design.offsets.names, problem.model.design.offsets.groups))
+    return {name: {"quantities": list(groups[name]), "estimate": float(deciding[name]),
+                   "by": by, "screen": item["estimate"],
+                   "intervals": {str(level): ends for level, ends in item["intervals"].items()}}
+            for name, item in found.items()}
+
+
+def _offsets_at(problem, theta: np.ndarray) -> dict[str, float]:
+    """{file: offset [s]} the model of ``problem`` fits at theta' (empty without offsets)."""
+    model = problem.model
+    if not hasattr(model, "offsets"):
+        return {}
+    return dict(zip(model.design.offsets.names, map(float, model.offsets(theta))))
 
 
 def check_fixed(fixed, space: ParameterSpace) -> dict[str, float]:
@@ -441,14 +491,22 @@ def held_values(fixed, non_identifiable: Sequence[str], full_theta: np.ndarray,
 
 
 def fit_quality(data: Measurements, simulation: SimulationResult,
-                sd: Mapping[str, float] | None = None) -> dict:
+                sd: Mapping[str, float] | None = None,
+                shifts: Mapping[str, float] | None = None) -> dict:
     """{qoi: {"rms", "sd", "ratio"}}: RMS of the measured samples minus the simulated
-    midpoint series interpolated (periodically, linearly) to the samples' instants, in
-    hemolib's units; the noise sd used ({qoi: sd}, given or estimated; None for the study's
-    weights) and rms / sd."""
+    midpoint series at the samples' instants (moved by the column's time offset,
+    ``shifts`` {qoi: s}; the trigonometric interpolant of the full-resolution outputs,
+    averaged over the column's frame window), in hemolib's units; the noise sd used
+    ({qoi: sd}, given or estimated; None for the study's weights) and rms / sd."""
+    from ..observation import periodic_interpolation
+
     out = {}
+    shifts = shifts or {}
     for qoi, measured in data.samples.items():
-        simulated = simulation.midpoint(qoi, data.times[qoi])
+        operator = periodic_interpolation(simulation.settings.period, simulation.t,
+                                          data.times[qoi] + shifts.get(qoi, 0.0),
+                                          data.windows.get(qoi, 0.0))
+        simulated = operator @ simulation.midpoint(qoi)
         rms = float(np.sqrt(np.mean((measured - simulated) ** 2)))
         level = None if sd is None else float(sd[qoi])
         out[qoi] = {"rms": rms, "sd": level, "ratio": None if level is None else rms / level}
@@ -485,7 +543,8 @@ def emulator_check(residual: np.ndarray, covariance: np.ndarray) -> dict:
 
 
 def check_at_estimate(setup: Setup, estimate: Mapping[str, float], data: Measurements, emulators,
-                      covariance: np.ndarray, sd: Mapping[str, float] | None = None) -> tuple:
+                      covariance: np.ndarray, sd: Mapping[str, float] | None = None,
+                      shifts: Mapping[str, float] | None = None) -> tuple:
     """The PDE at the estimate against the measurements and the emulators.
 
     Parameters
@@ -502,6 +561,8 @@ def check_at_estimate(setup: Setup, estimate: Mapping[str, float], data: Measure
         The emulators' error covariance over the design's instants.
     sd : mapping, optional
         {qoi: noise sd used} (None: the study's weights).
+    shifts : mapping, optional
+        {qoi: time offset [s]} of columns recorded on another clock.
 
     Returns
     -------
@@ -520,7 +581,8 @@ def check_at_estimate(setup: Setup, estimate: Mapping[str, float], data: Measure
     emulated = emulators.predict(natural[None], outputs)
     instants = condensed_slice(simulation.t.size)  # the emulated series' instants
     residual = np.concatenate([simulation.midpoint(q)[instants] - emulated[q][0] for q in outputs])
-    return (simulation, fit_quality(data, simulation, sd), emulator_check(residual, covariance),
+    return (simulation, fit_quality(data, simulation, sd, shifts),
+            emulator_check(residual, covariance),
             None)
 
 
@@ -583,8 +645,9 @@ def identify(model: str,
              cache: str | os.PathLike = "results/ensembles", n_points: int = 31,
              n_starts: int = 10, max_rounds: int = 6, workers: int | None = None,
              executor=None, progress: bool = True, seed: int = 0,
-             confirm: bool = True,
-             beat_normalise: Sequence[str | os.PathLike] = ()) -> Identification:
+             confirm: bool = True, beat_normalise: Sequence[str | os.PathLike] = (),
+             synchronised: bool = False,
+             frame_windows: Mapping[str | os.PathLike, float] | None = None) -> Identification:
     """Which parameters a patient's measurements identify, and their calibrated values.
 
     Parameters
@@ -593,9 +656,10 @@ def identify(model: str,
         Outflow boundary condition.
     measurements : path, sequence of paths or Measurements
         A measurements CSV or several (each with its own time column, units and
-        sampling, a quantity in one of them; taken as synchronised:
+        sampling, a quantity in one of them:
         :func:`hemolib.measurements.read_measurement_files`; their period is the
-        inflow's) or data already read.
+        inflow's) or data already read. The first file's clock is the inflow's;
+        each further file's offset is estimated (see ``synchronised``).
     inflow : None, path or array, optional
         MPA inflow as for :func:`hemolib.simulate`; a CSV ``t [s], Q1 [mL/s]``
         sets the period. Default the built-in pulse (period 0.9 s).
@@ -644,6 +708,15 @@ def identify(model: str,
     confirm : bool
         Confirm the classes and interval ends with the PDE (the simulator's runs
         cached under ``cache/pde_runs``); False: the emulator screen's answer.
+    synchronised : bool
+        Take several files as synchronised (t = 0 at the same point of the beat
+        in each). Default: the time offset of every file after the first is a
+        nuisance parameter, fitted again with every fit and profile point
+        (:mod:`hemolib.identifiability.offsets`), reported with its intervals.
+    frame_windows : mapping, optional
+        {measurements file: frame window [s]}: each sample of that file averages the
+        waveform over the window (an MRI frame's acquisition time), which the
+        observation model does too (:func:`hemolib.observation.periodic_interpolation`).
 
     Returns
     -------
@@ -660,7 +733,8 @@ def identify(model: str,
     from ..emulator import fit_emulators
     from ..emulator_files import reuse_emulators
     from ..identifiability import (EmulatedDesign, ErrorModel, ProfileOptions, fit_mle,
-                                   held_out_covariance, run_study)
+                                   held_out_covariance, make_problem, run_study)
+    from ..identifiability.offsets import with_offsets
     from ..identifiability.pde import mle_candidates, pde_mle
     model = check_model(model)
     levels = tuple(float(level) for level in levels)
@@ -672,7 +746,8 @@ def identify(model: str,
         data = measurements
     else:
         data = read_measurement_files(measurements, setup.settings.period,
-                                      None if study_noise else noise, beat_normalise)
+                                      None if study_noise else noise, beat_normalise,
+                                      frame_windows)
     outputs = data.outputs
     train, validation = setup.ensembles(ensembles, cache, workers=workers, progress=progress,
                                         executor=executor)
@@ -683,6 +758,7 @@ def identify(model: str,
         lambda: fit_emulators(train, outputs)))
     covariance = held_out_covariance(emulators, validation, outputs)
     observation = observation_of(setup, data, validation)
+    offsets = offsets_of(data, observation, synchronised)
     given_sd = {q: data.sd(q) for q in data.noise}
 
     def screen_fit(problem, previous):
@@ -690,19 +766,21 @@ def identify(model: str,
                        extra_starts=() if previous is None else (previous,)).theta
 
     noise_fits = {} if study_noise else {"screen": estimated_noise(
-        EmulatedDesign(emulators, outputs), observation, given_sd, screen_fit)}
+        with_offsets(EmulatedDesign(emulators, outputs), offsets), observation, given_sd,
+        screen_fit)}
     measurement, screen_dof = _noise_model(noise_fits.get("screen"))
     options = ProfileOptions(n_points=n_points, delta=level_delta(levels[0], screen_dof),
                              max_rounds=max_rounds, seed=seed)
     errors = ErrorModel(measurement, (covariance,))
     design = "+".join(outputs)
     common = dict(designs=(design,), errors=errors, options=options, n_starts=n_starts, seed=seed,
-                  executor=executor, progress=progress)
+                  offsets=offsets, executor=executor, progress=progress)
     (full,) = run_study(emulators, observation, subsets={"all free": ()}, **common)
     space = emulators.space
     screen = {"full": _intervals(full, space, levels, options, screen_dof)}
     confirmed = {}
-    design_pde = pde_design(setup, outputs, Path(cache) / "pde_runs") if confirm else None
+    design_pde = (with_offsets(pde_design(setup, outputs, Path(cache) / "pde_runs"), offsets)
+                  if confirm else None)
     if confirm:
         if not study_noise:  # the simulator's own estimate, at its MLE
             def pde_fit(problem, previous):
@@ -733,9 +811,20 @@ def identify(model: str,
     theta = confirmed[last].theta if last in confirmed else (reduced or full).fit.theta
     estimate = space.as_dict(space.from_theta(theta))
     deciding = noise_fits.get("pde", noise_fits.get("screen"))
+    shifted = {}
+    if offsets is not None:
+        if last in confirmed:
+            values, whitening = ErrorModel(measurement).weighted(outputs, observation)
+            at = _offsets_at(make_problem(design_pde, values, design_pde.block_sizes,
+                                          whitening=whitening), theta)
+        else:
+            at = _offsets_at((reduced or full).problem, theta)
+        shifted = offset_record(full, at, "pde" if last in confirmed else "screen", levels,
+                                screen_dof)
+    shifts = {q: item["estimate"] for item in shifted.values() for q in item["quantities"]}
     simulation, quality, check, failure = check_at_estimate(
         setup, estimate, data, emulators, covariance.matrix,
-        None if deciding is None else deciding.sd)
+        None if deciding is None else deciding.sd, shifts)
     intervals = {step: (_confirmed_intervals(confirmed[step], space) if step in confirmed
                         else found) for step, found in screen.items()}
     given = tuple(fixed) if isinstance(fixed, Mapping) else ()
@@ -745,4 +834,4 @@ def identify(model: str,
         setup.describe() | {"train_sha256": train.manifest.get("sha256"),
                             "validation_sha256": validation.manifest.get("sha256")},
         simulation_error=failure, confirmed=confirmed, screen_intervals=screen,
-        noise=_noise_record(noise_fits, levels))
+        noise=_noise_record(noise_fits, levels), offsets=shifted)

@@ -178,6 +178,7 @@ def summary(result) -> dict:
                          "screen_identifiable": [n for n, c in result.screen_classes().items()
                                                  if c == "identifiable"],
                          "simulations": sum(c.simulations for c in result.confirmed.values())},
+        "offsets": result.offsets,
         "fit_quality": result.fit_quality,
         "emulator_check": result.emulator_check,
         "simulation": {"cycles": None if simulation is None else simulation.cycles,
@@ -193,18 +194,20 @@ STUDY_WEIGHTS_WARNING = ("--noise study: the study's weights (sigma^2 = each col
 
 
 SYNCHRONISED_WARNING = ("{files} measurement files are taken as synchronised (t = 0 at the same "
-                        "point of the beat in each); an offset between their recordings is not "
-                        "estimated and would bias the phase between their quantities")
-"""What an identification from several files warns of."""
+                        "point of the beat in each, --synchronised); an offset between their "
+                        "recordings is not estimated and would bias the phase between their "
+                        "quantities")
+"""What an identification from several files taken as synchronised warns of."""
 
 
 def warnings_of(result) -> list[str]:
     """What the command line and summary.json warn of: the study's weights where they were
     asked for (:data:`STUDY_WEIGHTS_WARNING`), several files taken as synchronised
-    (:data:`SYNCHRONISED_WARNING`)."""
+    (:data:`SYNCHRONISED_WARNING`; without offsets estimated)."""
     out = [STUDY_WEIGHTS_WARNING] if result.errors["measurement"]["kind"] == "study" else []
     files = len(result.measurements.files)
-    return out + ([SYNCHRONISED_WARNING.format(files=files)] if files > 1 else [])
+    synchronised = files > 1 and not result.offsets
+    return out + ([SYNCHRONISED_WARNING.format(files=files)] if synchronised else [])
 
 
 def _format(value) -> str:
@@ -254,11 +257,12 @@ def plot_fit(result):
     names = list(data.samples)
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.2), squeeze=False)
     period = simulation.settings.period
+    shifts = {q: item["estimate"] for item in result.offsets.values() for q in item["quantities"]}
     for ax, qoi in zip(axes[0], names):
         quantity = parse_qoi(qoi)[0]
         unit = data.units[qoi]
         factor = unit_factor(quantity, unit)  # file unit -> hemolib's
-        t_data = np.mod(data.times[qoi], period)
+        t_data = np.mod(data.times[qoi] + shifts.get(qoi, 0.0), period)  # on the inflow's clock
         ax.plot(t_data, data.samples[qoi] / factor, ".", ms=3, color="0.3", label="measured")
         ax.plot(simulation.t, simulation.midpoint(qoi) / factor, color="C3",
                 lw=1.4, label="PDE at the estimate")
@@ -452,6 +456,30 @@ def _noise_lines(record: dict) -> list[str]:
     return lines + ["", _markdown_table(header, rows), ""]
 
 
+def _offset_lines(record: dict) -> list[str]:
+    """The time offsets of the files after the first, with their intervals."""
+    offsets = record.get("offsets") or {}
+    if not offsets:
+        return []
+    levels = [str(level) for level in record["levels"]]
+    rows = []
+    for name, entry in offsets.items():
+        ms = [None if e is None else 1e3 * e for level in levels
+              for e in entry["intervals"][level]]
+        rows.append([Path(name).name, ", ".join(entry["quantities"]),
+                     f"{1e3 * entry['estimate']:.4g} ms", f"{1e3 * entry['screen']:.4g} ms",
+                     *(interval_text(ms[2 * i:2 * i + 2]) + " ms" for i in range(len(levels)))])
+    by = "the PDE's" if next(iter(offsets.values()))["by"] == "pde" else "the emulator screen's"
+    header = ["file", "series", "offset", "screen's", *(f"{_level_text(float(level))} interval"
+                                                       for level in levels)]
+    return ["## Time offsets", "",
+            "The time by which each file's clock runs behind the inflow's (the first file's): "
+            "its sample stamped t was taken at the model's t + offset. Each offset is a nuisance "
+            "parameter, fitted again with every fit and profile point; the offset is "
+            f"{by} estimate, the intervals the emulator screen's profile likelihood.", "",
+            _markdown_table(header, rows), ""]
+
+
 def _note_lines(record: dict) -> list[str]:
     """Caveats of the model and of the study's weights."""
     lines = []
@@ -488,7 +516,7 @@ def report_markdown(record: dict, figures: list[str], comments: list[str],
     lines = [f"# Identifiability of the {record['model']} model from {record['design']}", ""]
     lines += [f"> {c}" for c in comments] + ([""] if comments else [])
     lines += (_outcome_lines(record) + _table_lines(record) + _verdict_lines(record)
-              + _check_lines(record) + _noise_lines(record))
+              + _check_lines(record) + _noise_lines(record) + _offset_lines(record))
     lines += _note_lines(record)
     lines += [f"*{name} is not drawn: {why}.*" for name, why in (not_drawn or {}).items()]
     lines += [""] if not_drawn else []
@@ -618,6 +646,16 @@ def format_findings(record: dict, truth_check: dict | None = None) -> str:
         if ratios:
             lines.append("* The PDE at the estimate: RMS / noise sd "
                          + ", ".join(f"{q} {r:.2f}" for q, r in ratios.items()) + ".")
+    for name, offset in (record.get("offsets") or {}).items():
+        low, high = (None if e is None else 1e3 * e for e in offset["intervals"]["0.999"])
+        lines.append(f"* {Path(name).name} ({', '.join(offset['quantities'])}): its clock "
+                     f"{1e3 * offset['estimate']:.1f} ms behind the inflow's, 99.9 % interval "
+                     f"{interval_text([low, high])} ms (a nuisance fitted with every fit).")
+    estimated = {q: c for q, c in (record.get("noise") or {}).get("columns", {}).items()
+                 if c.get("source") == "estimated"}
+    if estimated:
+        lines.append("* Noise sds estimated with the parameters: " + ", ".join(
+            f"{q} {c['sd']:.3g} {UNITS[parse_qoi(q)[0]]}" for q, c in estimated.items()) + ".")
     if truth_check:
         inside = truth_check["contains_truth"]
         missed = [k for k, ok in inside.items() if not ok]
@@ -627,4 +665,8 @@ def format_findings(record: dict, truth_check: dict | None = None) -> str:
                      + "; RMS / generating sd " + ", ".join(
                          f"{q} {r:.2f}" for q, r in truth_check["rms_over_generating_sd"].items())
                      + ".")
+        for name, offset in truth_check.get("offsets", {}).items():
+            lines.append(f"* {name}'s true offset {1e3 * offset['true']:.1f} ms is "
+                         + ("inside" if offset["inside"] else "**outside**")
+                         + " its 99.9 % interval.")
     return "\n".join(lines)
