@@ -97,7 +97,7 @@ TWO_FILES = {
     "mri": {"columns": {"Q2": "mL/s", "Q3": "mL/s"}, "frames": 20, "noise": 0.04},
     "catheter": {"columns": {"P1": "mmHg"}, "rate": 200.0, "beats": 2, "noise": 0.015,
                  "offset": 0.06},
-    "seed": 1,
+    "seed": 2,
 }
 """The second patient: its parameters; the MRI file's frames of one beat (each the mean
 over its frame's window, period / frames), the catheter's sampling rate [Hz], beats and
@@ -196,6 +196,7 @@ def truth_check(result, truth_file: str | os.PathLike, inflow: str | os.PathLike
         "estimate", "inside"}} (true offset [s] inside the 99.9 % interval; empty
         for one file).
     """
+    from .observation import periodic_interpolation
     from .simulator import simulate
 
     record = json.loads(Path(truth_file).read_text())
@@ -211,10 +212,14 @@ def truth_check(result, truth_file: str | os.PathLike, inflow: str | os.PathLike
                     (low is None or low <= truth[name]) and (high is None or truth[name] <= high))
     files = {name: spec for name, spec in record.items()
              if isinstance(spec, dict) and isinstance(spec.get("columns"), dict)}
+    data = result.measurements
     for qoi, quality in (result.fit_quality or {}).items():
-        relative = next((spec["noise"] for spec in files.values() if qoi in spec["columns"]),
-                        None) or record["noise"]["relative"]
-        sd = relative * float(np.max(np.abs(clean.midpoint(qoi))))
+        spec = next((spec for spec in files.values() if qoi in spec["columns"]), None)
+        relative = record["noise"]["relative"] if spec is None else spec["noise"]
+        operator = periodic_interpolation(  # the noise-free samples, as the generator drew them
+            clean.settings.period, clean.t, data.times[qoi] + (spec or {}).get("offset", 0.0),
+            data.windows.get(qoi, 0.0))
+        sd = relative * float(np.max(np.abs(operator @ clean.midpoint(qoi))))
         out["rms_over_generating_sd"][qoi] = quality["rms"] / sd
     for path, offset in result.offsets.items():
         true = files.get(Path(path).stem, {}).get("offset", 0.0)

@@ -55,6 +55,7 @@ FULL: dict[str, dict] = {
                                     "check_every": 20},
     "05_simulator_check": {"full": ["a", "D3"], "pde_designs": ["D1", "D2", "D3"]},
     "06_coverage": {"pde_replicates": 50, "study_subsets": ["a"]},
+    "07_your_data": {"second_confirm": False},
 }
 """Parameter overrides of full mode (``python -m hemolib run --full``): secondary arms left out
 of the main job (the independent re-fit checks of every 20th profile point and the local
@@ -62,7 +63,8 @@ refinement of D3 beside the global emulators' profiles; the PDE
 confirmation and PDE profiles of every parameter free under D3 beside the reduced subsets',
 and the reduced subsets' PDE profiles under D1 and D2 beside their confirmation; the coverage
 of subset (a) with the study's weights; PDE-confirmed coverage replicates of the structured
-tree's settings below nominal)."""
+tree's settings below nominal; the PDE confirmation of notebook 07's second patient, whose
+emulator screen the main job shows)."""
 
 SHARED: dict[str, tuple[str, ...]] = {
     "pde_runs": ("03_windkessel_profiles", "04_structured_tree_profiles", "05_simulator_check"),

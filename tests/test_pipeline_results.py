@@ -338,7 +338,9 @@ def test_your_data(results_dir):
     (unless quick), classes match closed ends, the MLE lies in
     its intervals, only non-identifiable parameters are held, every parameter reported
     identifiable has its true value inside its 99.9 % interval, and the PDE at the estimate
-    leaves residuals of the generating noise's size (RMS / sd in [0.8, 1.25])."""
+    leaves residuals of the generating noise's size (RMS / sd in [0.8, 1.25]); the second
+    patient's two recordings (noise estimated): its identifiable true values and true clock
+    offset inside their 99.9 % intervals, RMS / generating sd in [0.75, 1.33]."""
     found = summary(results_dir, "07_your_data")
     names = list(parameter_space(found["model"], found["setup"]["bounds"]).names)
     assert [row["name"] for row in found["parameters"]] == names
@@ -366,6 +368,12 @@ def test_your_data(results_dir):
     assert not missed, f"true values outside their 99.9 % intervals: {missed}"
     for qoi, ratio in check["rms_over_generating_sd"].items():
         assert 0.8 <= ratio <= 1.25, f"{qoi}: RMS / generating sd = {ratio:.3f}"
+    second = found["two_files"]  # MRI flows and a catheter on another clock, noise estimated
+    check = second["truth_check"]
+    assert check["contains_truth"] and all(check["contains_truth"].values()), check
+    assert all(0.75 <= r <= 1.33 for r in check["rms_over_generating_sd"].values()), check
+    assert check["offsets"] and all(o["inside"] for o in check["offsets"].values()), check
+    assert all(c["source"] == "estimated" for c in second["noise"]["columns"].values())
 
 
 def test_notebook_05_on_a_dask_cluster_gives_the_pipelines_summary(results_dir, tmp_path):
