@@ -138,7 +138,8 @@ def test_designs_without_the_offsets_quantities_are_left_alone_and_bad_offsets_r
         outputs, block_sizes = ("P1",), (32,)
 
     design = OnlyP()
-    assert with_offsets(design, OFFSETS) is design and with_offsets(Pulse(), None) is not None
+    pulse = Pulse()
+    assert with_offsets(design, OFFSETS) is design and with_offsets(pulse, None) is pulse
     assert isinstance(with_offsets(Pulse(), OFFSETS), OffsetDesign)
     with pytest.raises(HemolibError, match="limit of 0.5 s must lie in"):
         Offsets(PERIOD, INSTANTS, (("Q2",),), ("b.csv",), limit=0.5)

@@ -191,7 +191,6 @@ class ConcentratedOffsets:
     def __init__(self, design: OffsetDesign, data: np.ndarray, whitening: np.ndarray,
                  fixed: Mapping[int, float]) -> None:
         self.design, self.fixed = design, dict(fixed)
-        self.nuisance = design.nuisance - len(self.fixed)
         self._whitening = np.ascontiguousarray(whitening, dtype=float)
         self._wdata = self._whitening @ np.asarray(data, dtype=float)
         self._basis = design.offsets.basis()
@@ -276,12 +275,7 @@ class ConcentratedOffsets:
         tau = self._solve(series)
         shifted, slopes = self._shifted(series, tau)
         moved, _ = self._shifted(columns, tau)
-        free = self._setup[8]
-        if free.size:
-            whitened = self._whitening @ slopes[:, free]
-            moved = moved - slopes[:, free] @ np.linalg.lstsq(
-                whitened, self._whitening @ moved, rcond=None)[0]
-        return shifted, moved
+        return shifted, _projected(self._whitening, moved, slopes, self._setup[8])
 
     def evaluate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Series (n,) and Jacobian (n, P) in theta' at the best offsets (variable projection:
@@ -590,6 +584,18 @@ def _remembered(theta, series, wdata, setup, memo):
     return tau
 
 
+@njit(cache=True)
+def _projected(whitening, columns, slopes, active):
+    """The columns (n, c) less their whitened least-squares fit by the free offsets'
+    directions ``slopes[:, active]`` (n, k): the variable-projection Jacobian's columns."""
+    if active.size == 0:
+        return columns
+    directions = np.ascontiguousarray(slopes[:, active])
+    whitened = whitening @ directions
+    return columns - directions @ np.linalg.solve(whitened.T @ whitened,
+                                                  whitened.T @ (whitening @ columns))
+
+
 @njit(cache=True, error_model="numpy")
 def _offset_residuals(theta, wdata, args):
     """r = W y - W S(tau*) m(theta') at the best offsets tau* (compiled)."""
@@ -611,8 +617,5 @@ def _offset_jacobian(theta, free, wdata, args):
     columns[:, 0] = series
     columns[:, 1:] = jac
     moved, slopes = _shift_columns(columns, tau, setup, basis)
-    wjac = whitening @ np.ascontiguousarray(moved[:, 1:])
-    if active.size:  # less the least-squares fit of the offsets' directions
-        wslopes = np.ascontiguousarray((whitening @ slopes)[:, active])
-        wjac = wjac - wslopes @ np.linalg.solve(wslopes.T @ wslopes, wslopes.T @ wjac)
+    wjac = whitening @ _projected(whitening, np.ascontiguousarray(moved[:, 1:]), slopes, active)
     return wdata - whitening @ np.ascontiguousarray(moved[:, 0]), -wjac
