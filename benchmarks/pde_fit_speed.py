@@ -109,7 +109,9 @@ def main() -> None:
         gap = max(abs(cold.nll[np.searchsorted(cold.grid, g)]
                       - warm.nll[np.searchsorted(warm.grid, g)]) for g in shared)
         ic, iw = cold.interval, warm.interval
-        width = (ic.upper - ic.lower) if ic.upper is not None and ic.lower is not None else np.nan
+        # an end's difference against the interval's width, or the grid's where an end is open
+        closed = ic.upper is not None and ic.lower is not None
+        width = (ic.upper - ic.lower) if closed else cold.grid[-1] - cold.grid[0]
         ends = [abs(a - b) / width for a, b in ((ic.lower, iw.lower), (ic.upper, iw.upper))
                 if a is not None and b is not None]
         print(f"{model}, profile of {PROFILED[model]} (D3, subset (c), {args.points} grid values; "
@@ -119,17 +121,24 @@ def main() -> None:
         print(f"  simulations: cold {cold_design.simulations}, warm {warm_design.simulations} "
               f"({warm_design.warm_simulations} started warm); simulator time per run: cold "
               f"{1e3 * cold_design.seconds / cold_design.simulations:.0f} ms, warm "
-              f"{1e3 * warm_design.seconds / warm_design.simulations:.0f} ms")
+              f"{1e3 * warm_design.seconds / warm_design.simulations:.0f} ms; cycles per run: "
+              f"cold {cold_design.cycles / cold_design.simulations:.1f}, warm-started "
+              f"{warm_design.warm_cycles / max(warm_design.warm_simulations, 1):.1f}")
         print(f"  -LL on the shared grid values differs by at most {gap:.2e}; classes "
               f"{ic.classification} / {iw.classification}; ends differ by at most "
-              f"{max(ends) if ends else float('nan'):.2e} of the interval's width")
+              + (f"{max(ends):.2e} of the {'interval' if closed else 'grid'}'s width" if ends
+                 else "no end closed in both"))
         found[model] = {
             "parameter": PROFILED[model], "points": args.points, "repeats": args.repeats,
             "fits": [cold_fits, warm_fits], "seconds_per_fit": [per_fit[False], per_fit[True]],
             "ratio": per_fit[False] / per_fit[True],
             "ms_per_run": [1e3 * d.seconds / d.simulations for d in (cold_design, warm_design)],
+            "cycles_per_run": [cold_design.cycles / cold_design.simulations,
+                               warm_design.warm_cycles / max(warm_design.warm_simulations, 1)],
+            "warm_share": warm_design.warm_simulations / warm_design.simulations,
             "nll_difference": float(gap), "classes": [ic.classification, iw.classification],
-            "end_difference": float(max(ends)) if ends else None}
+            "end_difference": float(max(ends)) if ends else None, "end_width":
+                "interval" if closed else "grid"}
     record("pde_fit_speed", page_rows(found), found)
 
 
@@ -138,11 +147,17 @@ def page_rows(found: dict) -> list[tuple[str, str, str]]:
     parts, agreement = [], []
     for model, f in found.items():
         cold, warm = f["ms_per_run"]
+        cycles = ("" if "cycles_per_run" not in f else
+                  f"; {f['cycles_per_run'][1]:.1f} cycles per warm-started run, "
+                  f"{100 * f['warm_share']:.0f} % of the runs, instead of "
+                  f"{f['cycles_per_run'][0]:.1f}")
         parts.append(f"{NAMES[model]} ({f['parameter']}, {f['fits'][1]} fits): {f['ratio']:.2f}x "
-                     f"less simulator time per fit ({warm:.0f} ms per run instead of {cold:.0f})")
+                     f"less simulator time per fit ({warm:.0f} ms per run instead of {cold:.0f}"
+                     f"{cycles})")
         same = "the same class" if f["classes"][0] == f["classes"][1] else "other classes"
         ends = ("" if f["end_difference"] is None else
-                f", ends within {f['end_difference']:.1e} of the interval's width")
+                f", ends within {f['end_difference']:.1e} of the "
+                f"{f.get('end_width', 'interval')}'s width")
         agreement.append(f"{NAMES[model]}: {same}{ends}, -LL within {f['nll_difference']:.1e}")
     points = next(iter(found.values()))["points"]
     return [(f"PDE conditional fits (`pde_fit_speed.py`): a PDE profile ({points} grid values, "

@@ -50,6 +50,8 @@ def test_warm_runs_agree_with_cold_ones_and_start_from_the_jacobians_base():
     w, c = fit_like(warm), fit_like(cold)
     assert cold.warm_simulations == 0 and warm.simulations == cold.simulations == 8
     assert warm.warm_simulations == 7  # all but the first run
+    assert 0 < warm.warm_cycles < warm.cycles  # the first run's cycles are the cold ones
+    assert warm.warm_cycles / warm.warm_simulations < cold.cycles / cold.simulations
     np.testing.assert_array_equal(c[0], cold_values(BASE))  # cold: simulate itself
     np.testing.assert_array_equal(w[0], c[0])  # the first run of a design is cold
     for a, b in zip(w, c):  # within the 1e-9 mmHg^2 periodicity: far below the 1e-3 steps
@@ -156,3 +158,24 @@ def test_cold_runs_keep_the_cache_names_of_earlier_versions(tmp_path):
              "inflow_sha256": array_sha256(d.inflow), "network": d.network.to_dict()}
     name = hashlib.sha256(json.dumps(setup, sort_keys=True).encode() + BASE.tobytes()).hexdigest()
     assert (tmp_path / f"{name}.npy").is_file()
+
+
+def test_prefetched_runs_are_the_ones_this_process_would_simulate(tmp_path):
+    import concurrent.futures as cf
+
+    rows = BASE + np.outer(np.arange(4) - 1.5, 0.02 * (SPACE.theta_bounds[:, 1]
+                                                     - SPACE.theta_bounds[:, 0]))
+    serial = design()
+    expected = serial.values_many(rows)
+    d = design(cache=tmp_path)
+    d.values(rows[0])  # held already: not simulated again
+    with cf.ProcessPoolExecutor(2) as pool:
+        with d.chain():
+            d.prefetch(rows, pool)  # a chain's runs start warm: nothing to prefetch
+        assert d.simulations == 1
+        d.prefetch(rows, pool)
+    assert d.simulations == 4 and d.cycles == serial.cycles
+    assert all(d._disk.holds(d.digest(np.clip(r, d.lower, d.upper))) for r in rows)
+    np.testing.assert_array_equal(d.values_many(rows), expected)  # from memory, bit for bit
+    assert d.simulations == 4
+    assert list(d._states()) == list(serial._states())  # the same periodic states kept

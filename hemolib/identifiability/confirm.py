@@ -266,7 +266,7 @@ def confirm(result, design, data: np.ndarray, whitening: np.ndarray,
     problem = Problem(design, np.asarray(data, dtype=float), np.asarray(whitening, dtype=float),
                       result.problem.free, result.problem.theta_fixed.copy())
     start = design.simulations
-    mle = pde_mle(problem, mle_candidates(result))
+    mle = pde_mle(problem, mle_candidates(result), executor=executor)
     mapper = map if executor is None else executor.map
     replaced, spent = 0, 0
     while True:

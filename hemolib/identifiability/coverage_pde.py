@@ -118,10 +118,10 @@ def pde_reference(cell: Cell, indices: Sequence[int], design, clean: dict, n_poi
     free = np.array(sorted(cell.reference.profiles), dtype=np.int64)
     problem = Problem(design, data, whitening, free, np.asarray(cell.truth, dtype=float).copy())
     start = design.simulations
-    minimum = pde_mle(problem, mle_candidates(cell.reference))
-    simulations = design.simulations - start
-    tasks = profile_tasks(problem, cell.reference.profiles, indices, n_points, minimum)
     with executor_scope(executor) as pool:
+        minimum = pde_mle(problem, mle_candidates(cell.reference), executor=pool)
+        simulations = design.simulations - start
+        tasks = profile_tasks(problem, cell.reference.profiles, indices, n_points, minimum)
         found = list((map if pool is None else pool.map)(pde_profile_task, tasks))
     simulations += sum(p.simulations for p in found)
     return PDEReference(problem, minimum, dict(zip(indices, found)), simulations)

@@ -303,9 +303,10 @@ def _walk_and_sweep(fits: PDEFits, grid: np.ndarray, path: np.ndarray, tol: floa
     return theta, nll, repaired
 
 
-def pde_mle(problem: Problem, candidates: Sequence[np.ndarray], n_fits: int = MLE_STARTS
-            ) -> Point:
-    """The PDE MLE from candidate theta' rows: screened by one simulation each, fitted
+def pde_mle(problem: Problem, candidates: Sequence[np.ndarray], n_fits: int = MLE_STARTS,
+            executor=None) -> Point:
+    """The PDE MLE from candidate theta' rows: screened by one simulation each (run on
+    ``executor`` where the model can prefetch them: :meth:`SimulatedDesign.prefetch`), fitted
     (:data:`MLE_FIT`) from the ``n_fits`` lowest.
 
     Raises
@@ -314,6 +315,8 @@ def pde_mle(problem: Problem, candidates: Sequence[np.ndarray], n_fits: int = ML
         If every simulation or fit failed.
     """
     rows = np.array([np.asarray(c, dtype=float) for c in candidates])
+    if hasattr(problem.model, "prefetch"):
+        problem.model.prefetch(rows, executor)
     screened = np.nan_to_num(problem.nll_many(rows), nan=np.inf)
     fits = [local_fit(problem, rows[k][problem.free], **MLE_FIT)
             for k in np.argsort(screened, kind="stable")[:n_fits] if np.isfinite(screened[k])]
@@ -528,7 +531,7 @@ def pde_profiles(results, data: dict, measurement=None, n_points: int = 25, desi
                      SimulatedDesign(model.space.model, model.outputs, bounds=model.space))
         problem = Problem(simulated, np.concatenate(blocks), whitening, result.problem.free,
                           result.problem.theta_fixed.copy())
-        minimum = pde_mle(problem, mle_candidates(result))
+        minimum = pde_mle(problem, mle_candidates(result), executor=executor)
         tasks += profile_tasks(problem, result.profiles, list(result.profiles), n_points, minimum)
         keys += [(key, index) for index in result.profiles]
     mapper = map if executor is None else executor.map

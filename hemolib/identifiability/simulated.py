@@ -103,6 +103,10 @@ class RunCache:
         else:
             self._write(f"{digest}.npy", lambda handle: np.save(handle, result))
 
+    def holds(self, digest: str) -> bool:
+        """Whether the outcome of run ``digest`` is stored."""
+        return any((self.folder / f"{digest}{suffix}").is_file() for suffix in (".npy", ".txt"))
+
     def get_state(self, digest: str) -> dict | None:
         """The stored offsets of a run's periodic state (``u_offset``, ``history_offset``), or
         None."""
@@ -158,6 +162,17 @@ class Chain:
     end: Anchor | None = None
 
 
+def _cold_run(args) -> tuple:
+    """A design's cold run at theta' in a worker (:meth:`SimulatedDesign.prefetch`): its
+    outcome, periodic state (None unless converged), cycles and seconds."""
+    design, theta = args
+    digest = design.digest(theta)
+    cycles, seconds = design.cycles, design.seconds
+    outcome = design._simulate(theta, digest, None)
+    return (outcome, design._states().get(digest), design.cycles - cycles,
+            design.seconds - seconds)
+
+
 class SimulatedDesign:
     """The simulated series of a design as a function of theta', with caches.
 
@@ -196,6 +211,8 @@ class SimulatedDesign:
         Runs simulated by this object (not found in a cache).
     warm_simulations : int
         Those of them started warm.
+    cycles, warm_cycles : int
+        Cycles of those runs that produced series, and of those started warm.
     seconds : float
         Wall time of those runs [s].
     """
@@ -219,6 +236,7 @@ class SimulatedDesign:
         self.warm = bool(warm)
         self.simulations = 0
         self.warm_simulations = 0
+        self.cycles = self.warm_cycles = 0
         self.seconds = 0.0
         self._series = [(QUANTITIES.index(quantity), vessel)
                         for quantity, vessel in map(parse_qoi, self.outputs)]
@@ -325,11 +343,10 @@ class SimulatedDesign:
                 continue
             condensed = result.condensed()
             outcome = np.stack([condensed.pressure, condensed.flow, condensed.area])
+            self.cycles += result.cycles
+            self.warm_cycles += result.cycles if source is not None else 0
             if result.end_state is not None and result.end_state.converged:
-                states = self._states()
-                states[digest] = result.end_state
-                while len(states) > KEPT_STATES:
-                    states.popitem(last=False)
+                self._keep_state(digest, result.end_state)
             break
         self.simulations += 1
         self.warm_simulations += source is not None
@@ -337,6 +354,41 @@ class SimulatedDesign:
         if self._disk is not None:
             self._disk.put(digest, outcome)
         return outcome
+
+    def _keep_state(self, digest: str, state: PeriodicState) -> None:
+        """Keep a converged run's periodic state among the :data:`KEPT_STATES` latest."""
+        states = self._states()
+        states[digest] = state
+        while len(states) > KEPT_STATES:
+            states.popitem(last=False)
+
+    def prefetch(self, thetas: np.ndarray, executor=None) -> None:
+        """Simulate on ``executor``'s workers the cold runs at theta' rows (N, P) that no cache
+        holds yet, so that evaluating them afterwards outside a chain (a screen of starts)
+        finds them: the runs this process would simulate, bit for bit (a cold run does not
+        depend on where it runs), their periodic states kept in the same order. Nothing is
+        done without an executor, inside a chain (whose runs start warm) or for fewer than
+        two missing runs."""
+        if executor is None or getattr(self._local, "active", False):
+            return
+        missing: dict[str, np.ndarray] = {}
+        for theta in np.atleast_2d(np.asarray(thetas, dtype=float)):
+            theta = np.clip(theta, self.lower, self.upper)
+            digest = self.digest(theta)
+            if digest not in self._memory and digest not in missing and not (
+                    self._disk is not None and self._disk.holds(digest)):
+                missing[digest] = theta
+        if len(missing) < 2:
+            return
+        tasks = [(self, theta) for theta in missing.values()]
+        for digest, (outcome, state, cycles, seconds) in zip(missing, executor.map(_cold_run,
+                                                                                   tasks)):
+            self._memory[digest] = outcome
+            if state is not None:
+                self._keep_state(digest, state)
+            self.simulations += 1
+            self.cycles += cycles
+            self.seconds += seconds
 
     def _anchor_of(self, run: _Run) -> Anchor | None:
         """``run`` (a Jacobian's base) as an anchor if its periodic state is known: kept,

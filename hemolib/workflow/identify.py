@@ -785,7 +785,7 @@ def identify(model: str,
         if not study_noise:  # the simulator's own estimate, at its MLE
             def pde_fit(problem, previous):
                 starts = mle_candidates(full) if previous is None else [previous]
-                return pde_mle(problem, starts, n_fits=1).theta
+                return pde_mle(problem, starts, n_fits=1, executor=executor).theta
 
             noise_fits["pde"] = estimated_noise(design_pde, observation, given_sd, pde_fit)
             measurement, pde_dof = _noise_model(noise_fits["pde"])
