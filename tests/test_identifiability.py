@@ -91,16 +91,19 @@ def brute_profile(problem, index, grid, n_starts=40, seed=0):
 # --- analytic and nonlinear problems ---------------------------------------------------
 
 
-def test_linear_gaussian_interval_ends_are_analytic():
+@pytest.mark.parametrize("share_within_round", [True, False])
+def test_linear_gaussian_interval_ends_are_analytic(share_within_round):
     """For y = A theta with unit weights, PL(theta_i) - min = (theta_i - t)^2 / (2 s_i^2) with
-    s_i^2 = [(A^T A)^-1]_ii: the interval is t +- s_i sqrt(2 delta), to 1e-6."""
+    s_i^2 = [(A^T A)^-1]_ii: the interval is t +- s_i sqrt(2 delta), to 1e-6 (rounds whose
+    paths share their solutions at once or only after the round)."""
     rng = np.random.default_rng(0)
     a = rng.normal(size=(40, 3))
     data = a @ np.array([2.0, -3.0, 4.0]) + 0.5 * rng.normal(size=40)
     problem = Problem(linear(a), data, np.eye(40), np.arange(3), np.zeros(3))
     fit = fit_mle(problem, n_starts=3)
     covariance = np.linalg.inv(a.T @ a)
-    result = profile_problem(problem, fit, options=ProfileOptions(n_points=21))
+    result = profile_problem(problem, fit, options=ProfileOptions(
+        n_points=21, share_within_round=share_within_round))
     for i, prof in result.profiles.items():
         finite = np.isfinite(prof.nll)
         analytic = fit.nll + (prof.grid[finite] - fit.theta[i]) ** 2 / (2 * covariance[i, i])
@@ -149,12 +152,14 @@ def test_two_branch_valley_plain_walk_jumps_robust_profile_does_not():
     assert np.max(plain.nll[shared] - robust.nll[np.isin(robust.grid, plain.grid)]) > 0.1
 
 
-def test_non_global_mle_is_replaced_and_says_so():
+@pytest.mark.parametrize("share_within_round", [True, False])
+def test_non_global_mle_is_replaced_and_says_so(share_within_round):
     problem = unit_problem(two_branch(), 3)
     x, nll = least_squares_fit(problem, np.array([-1.0, -1.0]))  # the poorer valley's optimum
     poor = Fit(problem.full(x), nll, True, 1, np.append(problem.full(x), nll)[None], 2)
     assert nll > 0.01
-    result = profile_problem(problem, poor, options=ProfileOptions(n_points=21))
+    result = profile_problem(problem, poor, options=ProfileOptions(
+        n_points=21, share_within_round=share_within_round))
     assert result.replaced >= 1
     assert result.fit.nll == pytest.approx(0.0, abs=1e-10)
     assert result.fit.theta == pytest.approx([1.0, 1.0], abs=1e-6)
@@ -420,6 +425,39 @@ def test_study_with_a_known_answer(known_study):
     reduced = next(r for r in results if r.subset == "c")
     assert {space.names[i] for i in reduced.profiles} == {"k3", "Rp2", "Rd2", "CT2"}
     assert reduced.profiles[space.index("Rd2")].interval.classification == "identifiable"
+
+
+def test_a_problem_with_independent_rounds_has_the_same_profiles_in_any_process(emulated):
+    """Rounds whose paths see only the earlier rounds' solutions: the one problem's paths run
+    on a process pool or in this process with the same result, bit for bit, and the known
+    answer's classes."""
+    import concurrent.futures as cf
+
+    space, ems = emulated
+    u = space.to_unit(space.sample(1, seed=3))[0]
+    u[5], u[6], u[8] = 0.4, -0.4, -0.8
+    truth = space.unit_to_theta(u)
+    data = {q: v[0] for q, v in ems.predict(space.from_theta(truth)[None]).items()}
+    options = ProfileOptions(n_points=15, max_rounds=3, share_within_round=False)
+
+    def study(executor):
+        (result,) = run_study(ems, data, designs=("D3",), subsets={"a": ()}, truth=truth,
+                              start_at_truth=True, options=options, n_starts=3,
+                              executor=executor, progress=False)
+        return result
+
+    here = study(None)
+    with cf.ProcessPoolExecutor(2) as pool:
+        pooled = study(pool)
+    for i, prof in here.profiles.items():
+        np.testing.assert_array_equal(prof.grid, pooled.profiles[i].grid)
+        np.testing.assert_array_equal(prof.nll, pooled.profiles[i].nll)
+        assert prof.interval == pooled.profiles[i].interval
+    classes = {space.names[i]: p.interval.classification for i, p in here.profiles.items()}
+    assert classes["k1"] == classes["Rp1"] == "identifiable"
+    assert classes["Rd1"] == classes["Rd2"] == "non-identifiable"  # only their sum counts
+    for i, prof in here.profiles.items():
+        assert prof.interval.contains(truth[i])
 
 
 def test_study_profiles_stay_in_bounds_and_summarise(known_study):

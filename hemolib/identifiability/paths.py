@@ -25,6 +25,7 @@ in rounds, until a whole round improves no point by more than ``tol``.
 
 from __future__ import annotations
 
+import time
 from typing import Sequence
 
 import numpy as np
@@ -63,6 +64,13 @@ class Library:
 
     def __len__(self) -> int:
         return len(self._rows)
+
+    def copy(self) -> "Library":
+        """A library holding the same solutions, growing on its own."""
+        twin = Library.__new__(Library)
+        twin.problem, twin._scale, twin._fixed = self.problem, self._scale, self._fixed
+        twin._rows, twin._keys, twin._stacked = list(self._rows), set(self._keys), self._stacked
+        return twin
 
     @property
     def theta(self) -> np.ndarray:
@@ -357,8 +365,49 @@ def multistart(problem: Problem, n: int, rng: np.random.Generator) -> np.ndarray
     return np.array([f.theta for f in fits if f.ok]).reshape(-1, problem.model.dim)
 
 
-def robust_paths(problem: Problem, fit: Fit, grids: dict, options, library: Library
-                 ) -> dict[int, ProfilePath]:
+def _repair_task(args) -> tuple[ProfilePath, bool, np.ndarray, float]:
+    """One path's repair round on its own copy of the library (single-threaded BLAS: the same
+    result in any process): (the path, whether it changed, the solutions it added, seconds)."""
+    from threadpoolctl import threadpool_limits
+
+    path, options, seed, first, extra = args
+    start = time.perf_counter()
+    path.library = path.library.copy()
+    known = len(path.library)
+    with threadpool_limits(1, "blas"):
+        changed = repair_round(path, options, np.random.default_rng(seed), first, extra)
+    return path, changed, path.library.theta[known:], time.perf_counter() - start
+
+
+def _independent_round(paths: dict, library: Library, options, round_: int, extra,
+                       executor=None, seconds: dict | None = None) -> list[bool]:
+    """A repair round whose paths see the library as the last round left it (their own
+    solutions of this round besides), each with a random stream of its own, so that they
+    run in parallel on ``executor``, the slowest of the last round first (``seconds``
+    {index: s}, updated); their solutions join the library afterwards, path by path in
+    order: the same result wherever and in whatever order they run."""
+    seconds = {} if seconds is None else seconds
+    tasks = {i: (path, options, [options.seed, *paths, i, round_], round_ == 0, extra)
+             for i, path in paths.items()}
+    if executor is None:
+        found = {i: _repair_task(task) for i, task in tasks.items()}
+    else:
+        order = sorted(tasks, key=lambda i: -seconds.get(i, 0.0))
+        futures = {i: executor.submit(_repair_task, tasks[i]) for i in order}
+        found = {i: futures[i].result() for i in tasks}
+    changed = []
+    for i, path in list(paths.items()):
+        repaired, flag, added, seconds[i] = found[i]
+        library.add(added)
+        repaired.problem, repaired.library = path.problem, library
+        repaired.conditional.problem = path.problem
+        paths[i] = repaired
+        changed.append(flag)
+    return changed
+
+
+def robust_paths(problem: Problem, fit: Fit, grids: dict, options, library: Library,
+                 executor=None) -> dict[int, ProfilePath]:
     """Repaired paths of several parameters of one problem, sharing ``library``.
 
     Parameters
@@ -366,19 +415,29 @@ def robust_paths(problem: Problem, fit: Fit, grids: dict, options, library: Libr
     grids : dict
         {parameter index: initial grid (theta')}.
     options : ProfileOptions
-        Repair settings.
+        Repair settings; with ``share_within_round`` False the paths of a round are
+        independent (:func:`_independent_round`) and run on ``executor``.
+    executor : concurrent.futures.Executor, optional
+        Where the independent paths of a round run (default: in this process).
     """
     rng = np.random.default_rng([options.seed, *grids])
     library.add(fit.theta)
     library.add(fit.starts[:, :-1])
     library.add(multistart(problem, options.n_seeds, rng))
-    paths = {}
+    paths, seconds = {}, {}  # seconds: each path's latest work, to start the slowest first
     for i, grid in grids.items():
+        start = time.perf_counter()
         paths[i] = ProfilePath(problem, i, options.tol, library)
         walk(paths[i], grid, fit)
+        seconds[i] = time.perf_counter() - start
     for round_ in range(options.max_rounds):
         extra = (fit.theta,) if round_ == 0 else ()
-        changed = [repair_round(path, options, rng, round_ == 0, extra) for path in paths.values()]
+        if options.share_within_round:
+            changed = [repair_round(path, options, rng, round_ == 0, extra)
+                       for path in paths.values()]
+        else:
+            changed = _independent_round(paths, library, options, round_, extra, executor,
+                                         seconds)
         if not any(changed):
             break
     return paths

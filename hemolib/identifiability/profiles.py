@@ -88,6 +88,12 @@ class ProfileOptions:
         improvement (0: no check).
     seed : int
         Seed of every random start.
+    share_within_round : bool
+        Each path's repairs draw on the solutions the paths before it found in the same
+        round (True, the default), or only on those of earlier rounds and its own (False):
+        then a round's paths are independent, each with a random stream of its own, and
+        run in parallel on the executor given to :func:`profile_problem` (one problem's
+        profiles on several cores; the same result wherever they run).
     """
 
     range: str = "bounds"
@@ -103,6 +109,7 @@ class ProfileOptions:
     restarts: int = 3
     check_every: int = 0
     seed: int = 0
+    share_within_round: bool = True
 
     def __post_init__(self) -> None:
         if self.range not in RANGES:
@@ -342,8 +349,8 @@ def replace_fit(problem: Problem, fit: Fit, theta: np.ndarray) -> Fit:
 
 
 def profile_problem(problem: Problem, fit: Fit, indices: Sequence[int] | None = None,
-                    options: ProfileOptions = ProfileOptions(), max_replacements: int = 3
-                    ) -> ProblemProfiles:
+                    options: ProfileOptions = ProfileOptions(), max_replacements: int = 3,
+                    executor=None) -> ProblemProfiles:
     """Robust profiles of several free parameters of one problem, replacing a non-global MLE.
 
     The profiles share what they find: every solution met by one is a
@@ -366,6 +373,9 @@ def profile_problem(problem: Problem, fit: Fit, indices: Sequence[int] | None = 
         Range, grid, repair and check settings.
     max_replacements : int
         How often the MLE may be replaced.
+    executor : concurrent.futures.Executor, optional
+        Where the paths of a repair round run when ``options.share_within_round`` is False
+        (default: in this process).
 
     Raises
     ------
@@ -380,7 +390,7 @@ def profile_problem(problem: Problem, fit: Fit, indices: Sequence[int] | None = 
     replaced = 0
     while True:
         grids = {i: _grid(problem, fit, i, options) for i in indices}
-        paths = robust_paths(problem, fit, grids, options, library)
+        paths = robust_paths(problem, fit, grids, options, library, executor)
         low, theta = lowest_point(paths.values())
         if not low < fit.nll - options.tol or replaced >= max_replacements:
             break

@@ -123,9 +123,10 @@ FIXED_AT = ("full fit", "truth")
 the design's fit with every parameter free (the study) or the true values of synthetic data."""
 
 
-def _problem_task(args) -> tuple[Fit, ProblemProfiles]:
+def _problem_task(args, executor=None) -> tuple[Fit, ProblemProfiles]:
     """Profile one problem; fit it first when no fit is given (a subset held at values of
-    its own, whose MLE may then be replaced by its profiles)."""
+    its own, whose MLE may then be replaced by its profiles). ``executor``: where the
+    independent paths of its repair rounds run (``options.share_within_round`` False)."""
     from threadpoolctl import threadpool_limits
 
     problem, fit, options, n_starts, seed, extra = args
@@ -133,8 +134,9 @@ def _problem_task(args) -> tuple[Fit, ProblemProfiles]:
         if fit is None:
             fit = fit_mle(problem, n_starts=n_starts, seed=seed, extra_starts=extra)
             return fit, profile_problem(problem, fit, None, options,
-                                        max_replacements=MAX_REPLACEMENTS)
-        return fit, profile_problem(problem, fit, None, options, max_replacements=0)
+                                        max_replacements=MAX_REPLACEMENTS, executor=executor)
+        return fit, profile_problem(problem, fit, None, options, max_replacements=0,
+                                    executor=executor)
 
 
 def _held_values(choice, key, full_fit: Fit, truths, space) -> np.ndarray:
@@ -237,7 +239,11 @@ def run_studies(emulators: EmulatorSet, datasets: dict, designs: Sequence[str] =
         tasks = plan.tasks(pending, first, options, n_starts, seed)
         bar.total += len(tasks)
         bar.refresh()
-        for (problem_key, _), outcome in zip(tasks, mapper(_problem_task, [t[1] for t in tasks])):
+        # one problem whose paths are independent: its rounds' paths go to the executor
+        alone = len(tasks) == 1 and executor is not None and not options.share_within_round
+        outcomes_of = ([_problem_task(tasks[0][1], executor)] if alone
+                       else mapper(_problem_task, [t[1] for t in tasks]))
+        for (problem_key, _), outcome in zip(tasks, outcomes_of):
             outcomes[problem_key] = outcome
             bar.update()
         pending, first = plan.replace_fits(pending, outcomes, options.tol), False

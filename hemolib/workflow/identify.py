@@ -769,8 +769,9 @@ def identify(model: str,
         with_offsets(EmulatedDesign(emulators, outputs), offsets), observation, given_sd,
         screen_fit)}
     measurement, screen_dof = _noise_model(noise_fits.get("screen"))
+    # one problem per step: its paths' rounds independent, so that they run on every worker
     options = ProfileOptions(n_points=n_points, delta=level_delta(levels[0], screen_dof),
-                             max_rounds=max_rounds, seed=seed)
+                             max_rounds=max_rounds, seed=seed, share_within_round=False)
     errors = ErrorModel(measurement, (covariance,))
     design = "+".join(outputs)
     common = dict(designs=(design,), errors=errors, options=options, n_starts=n_starts, seed=seed,
