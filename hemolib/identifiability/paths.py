@@ -20,7 +20,11 @@ basin even where another is lower. The repair therefore combines
 * grid refinement where the profile changes fast near the threshold or jumps,
   and perturbed restarts at the ends of a remaining jump;
 
-in rounds, until a whole round improves no point by more than ``tol``.
+in rounds, until a whole round improves no point by more than ``tol``. Within a
+round the paths take turns, each drawing on what the ones before it found; with
+``share_within_round`` off (:class:`~hemolib.identifiability.ProfileOptions`) they
+draw on the earlier rounds' solutions only and run side by side
+(:func:`_independent_round`).
 """
 
 from __future__ import annotations
