@@ -114,6 +114,8 @@ def main() -> None:
         width = (ic.upper - ic.lower) if closed else cold.grid[-1] - cold.grid[0]
         ends = [abs(a - b) / width for a, b in ((ic.lower, iw.lower), (ic.upper, iw.upper))
                 if a is not None and b is not None]
+        cycles = [cold_design.cycles / cold_design.simulations,
+                  warm_design.warm_cycles / max(warm_design.warm_simulations, 1)]
         print(f"{model}, profile of {PROFILED[model]} (D3, subset (c), {args.points} grid values; "
               f"{cold_fits} / {warm_fits} conditional fits cold / warm):")
         print(f"  simulator time per fit: cold {per_fit[False]:.2f} s, warm {per_fit[True]:.2f} s, "
@@ -122,8 +124,7 @@ def main() -> None:
               f"({warm_design.warm_simulations} started warm); simulator time per run: cold "
               f"{1e3 * cold_design.seconds / cold_design.simulations:.0f} ms, warm "
               f"{1e3 * warm_design.seconds / warm_design.simulations:.0f} ms; cycles per run: "
-              f"cold {cold_design.cycles / cold_design.simulations:.1f}, warm-started "
-              f"{warm_design.warm_cycles / max(warm_design.warm_simulations, 1):.1f}")
+              f"cold {cycles[0]:.1f}, warm-started {cycles[1]:.1f}")
         print(f"  -LL on the shared grid values differs by at most {gap:.2e}; classes "
               f"{ic.classification} / {iw.classification}; ends differ by at most "
               + (f"{max(ends):.2e} of the {'interval' if closed else 'grid'}'s width" if ends
@@ -133,8 +134,7 @@ def main() -> None:
             "fits": [cold_fits, warm_fits], "seconds_per_fit": [per_fit[False], per_fit[True]],
             "ratio": per_fit[False] / per_fit[True],
             "ms_per_run": [1e3 * d.seconds / d.simulations for d in (cold_design, warm_design)],
-            "cycles_per_run": [cold_design.cycles / cold_design.simulations,
-                               warm_design.warm_cycles / max(warm_design.warm_simulations, 1)],
+            "cycles_per_run": cycles,
             "warm_share": warm_design.warm_simulations / warm_design.simulations,
             "nll_difference": float(gap), "classes": [ic.classification, iw.classification],
             "end_difference": float(max(ends)) if ends else None, "end_width":
@@ -147,8 +147,7 @@ def page_rows(found: dict) -> list[tuple[str, str, str]]:
     parts, agreement = [], []
     for model, f in found.items():
         cold, warm = f["ms_per_run"]
-        cycles = ("" if "cycles_per_run" not in f else
-                  f"; {f['cycles_per_run'][1]:.1f} cycles per warm-started run, "
+        cycles = (f"; {f['cycles_per_run'][1]:.1f} cycles per warm-started run, "
                   f"{100 * f['warm_share']:.0f} % of the runs, instead of "
                   f"{f['cycles_per_run'][0]:.1f}")
         parts.append(f"{NAMES[model]} ({f['parameter']}, {f['fits'][1]} fits): {f['ratio']:.2f}x "
@@ -157,7 +156,7 @@ def page_rows(found: dict) -> list[tuple[str, str, str]]:
         same = "the same class" if f["classes"][0] == f["classes"][1] else "other classes"
         ends = ("" if f["end_difference"] is None else
                 f", ends within {f['end_difference']:.1e} of the "
-                f"{f.get('end_width', 'interval')}'s width")
+                f"{f['end_width']}'s width")
         agreement.append(f"{NAMES[model]}: {same}{ends}, -LL within {f['nll_difference']:.1e}")
     points = next(iter(found.values()))["points"]
     return [(f"PDE conditional fits (`pde_fit_speed.py`): a PDE profile ({points} grid values, "

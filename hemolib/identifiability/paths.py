@@ -29,6 +29,7 @@ draw on the earlier rounds' solutions only and run side by side
 
 from __future__ import annotations
 
+import copy
 import time
 from typing import Sequence
 
@@ -71,9 +72,8 @@ class Library:
 
     def copy(self) -> "Library":
         """A library holding the same solutions, growing on its own."""
-        twin = Library.__new__(Library)
-        twin.problem, twin._scale, twin._fixed = self.problem, self._scale, self._fixed
-        twin._rows, twin._keys, twin._stacked = list(self._rows), set(self._keys), self._stacked
+        twin = copy.copy(self)
+        twin._rows, twin._keys = list(self._rows), set(self._keys)
         return twin
 
     @property
@@ -384,13 +384,12 @@ def _repair_task(args) -> tuple[ProfilePath, bool, np.ndarray, float]:
 
 
 def _independent_round(paths: dict, library: Library, options, round_: int, extra,
-                       executor=None, seconds: dict | None = None) -> list[bool]:
+                       executor, seconds: dict) -> list[bool]:
     """A repair round whose paths see the library as the last round left it (their own
     solutions of this round besides), each with a random stream of its own, so that they
     run in parallel on ``executor``, the slowest of the last round first (``seconds``
     {index: s}, updated); their solutions join the library afterwards, path by path in
     order: the same result wherever and in whatever order they run."""
-    seconds = {} if seconds is None else seconds
     tasks = {i: (path, options, [options.seed, *paths, i, round_], round_ == 0, extra)
              for i, path in paths.items()}
     if executor is None:
@@ -400,7 +399,7 @@ def _independent_round(paths: dict, library: Library, options, round_: int, extr
         futures = {i: executor.submit(_repair_task, tasks[i]) for i in order}
         found = {i: futures[i].result() for i in tasks}
     changed = []
-    for i, path in list(paths.items()):
+    for i, path in paths.items():
         repaired, flag, added, seconds[i] = found[i]
         library.add(added)
         repaired.problem, repaired.library = path.problem, library
