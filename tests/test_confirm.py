@@ -8,10 +8,12 @@ import pytest
 from scipy.optimize import brentq, least_squares
 
 from hemolib.errors import HemolibError
-from hemolib.identifiability import (Problem, ProfileOptions, StudyResult, fit_mle, level_delta,
-                                     local_fit, profile_problem)
+from hemolib.identifiability import (END_TOLERANCE, Problem, ProfileOptions, StudyResult, fit_mle,
+                                     level_delta, local_fit, profile_problem)
 from hemolib.identifiability import pde
 from hemolib.identifiability.confirm import confirm, march_values
+from hemolib.identifiability.fits import FitStatus
+from hemolib.identifiability.intervals import Point
 from hemolib.identifiability.pde import pde_profile
 
 T = np.linspace(0.0, 2.0, 24)
@@ -170,6 +172,43 @@ def test_an_end_decided_by_fits_that_do_not_converge_is_not_closed(data, monkeyp
             assert reason == {"not converged": "not converged", "open at bound": "range end",
                               "discontinuity": "discontinuity",
                               "failed fits": "failed fits"}[end.status]
+
+
+class StoppingShortFits:
+    """The fits of :func:`~hemolib.identifiability.pde.decide_end` on the profile PL = v^2:
+    those along the bracket stop above the profile beyond the 95 % end, by ``bias`` x the
+    distance from it (as PDE fits of a few iterations do where the nuisances move fast),
+    verification finds the profile itself."""
+
+    end = np.sqrt(level_delta(0.95))
+
+    def __init__(self, bias: float):
+        self.bias = bias
+
+    @staticmethod
+    def point(value: float, nll: float) -> Point:
+        return Point(value, np.array([value]), nll, FitStatus(True, 5, "converged"))
+
+    def between(self, value, starts):
+        return self.point(value, value ** 2 + self.bias * max(value - self.end, 0.0))
+
+    def verify(self, point, neighbours, thorough=True):
+        return self.point(point.value, point.value ** 2)
+
+
+@pytest.mark.parametrize("bias", [0.1, 0.5, 2.0])
+def test_an_end_found_inside_at_the_level_is_closed_when_verification_lowers_the_far_side(bias):
+    """The root stops at a fit inside the interval within LEVEL_TOLERANCE of the level while
+    the bracket's far side still lies well beyond; verification lowers that far side by more
+    than VERIFY_TOLERANCE without moving the end: the end is closed there (it was solved
+    again until its rounds ran out and reported not converged)."""
+    fits = StoppingShortFits(bias)
+    end = pde.decide_end(fits, fits.point(0.5, 0.25), fits.between(5.0, []), 0.0,
+                         level_delta(0.95), 0.0)
+    assert end.status == "closed"
+    assert end.value == pytest.approx(fits.end, abs=END_TOLERANCE * fits.end)
+    assert end.inside.nll <= level_delta(0.95) < end.outside.nll
+    assert end.outside.nll == end.outside.value ** 2  # the verified point
 
 
 def test_failed_simulations_at_the_bound_leave_the_end_open_as_failed(data):

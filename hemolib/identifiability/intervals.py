@@ -140,6 +140,9 @@ class EndSolution:
         :data:`~hemolib.identifiability.quality.JUMP_CHANGE`.
     fits : int
         Fits made.
+    tolerance : float
+        The bracket's tolerance (theta'): :data:`END_TOLERANCE` x the end's distance from
+        the minimum.
     """
 
     value: float
@@ -147,6 +150,7 @@ class EndSolution:
     outside: Point
     discontinuity: bool
     fits: int
+    tolerance: float
 
 
 def solve_end(fit_at: Callable, inside: Point, outside: Point, base: float, level: float,
@@ -201,10 +205,20 @@ def solve_end(fit_at: Callable, inside: Point, outside: Point, base: float, leve
             kept = 1
         if abs(point.nll - level) <= LEVEL_TOLERANCE:
             break
-    jump = bool(np.isfinite(b.nll) and b.nll - a.nll > JUMP_CHANGE
-                and abs(b.value - a.value) <= xtol)
-    value = 0.5 * (a.value + b.value) if jump else interpolate_crossing(a, b, base, level)
-    return EndSolution(value, a, b, jump, fits)
+    return bracket_end(a, b, base, level, xtol, fits)
+
+
+def bracket_end(inside: Point, outside: Point, base: float, level: float, tolerance: float,
+                fits: int = 0) -> EndSolution:
+    """The end a final bracket gives: interpolated between its points
+    (:func:`interpolate_crossing`), or its midpoint where the bracket is no longer than
+    ``tolerance`` (theta') and its -LL still jumps by more than
+    :data:`~hemolib.identifiability.quality.JUMP_CHANGE` (a discontinuity)."""
+    jump = bool(np.isfinite(outside.nll) and outside.nll - inside.nll > JUMP_CHANGE
+                and abs(outside.value - inside.value) <= tolerance)
+    value = (0.5 * (inside.value + outside.value) if jump
+             else interpolate_crossing(inside, outside, base, level))
+    return EndSolution(value, inside, outside, jump, fits, tolerance)
 
 
 def _excess(point: Point, base: float, level: float) -> float:

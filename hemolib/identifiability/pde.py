@@ -30,7 +30,8 @@ from scipy.stats import qmc
 
 from ..errors import IdentifiabilityError
 from .fits import Conditional, local_fit
-from .intervals import THRESHOLD, Interval, Point, classify, interval_on_points, solve_end
+from .intervals import (THRESHOLD, Interval, Point, bracket_end, classify, interval_on_points,
+                        solve_end)
 from .likelihood import Problem
 
 PROFILE_FIT = {"max_iterations": 10, "tol": 1e-4}
@@ -204,21 +205,33 @@ def decide_end(fits: PDEFits, inside: Point, outside: Point, base: float, level:
     End or Point
         The end; or, where verification found the deciding point below the level (its
         fit had stopped in a poorer basin), that lower point: the end lies beyond it.
+
+    Notes
+    -----
+    A verified deciding point lower than its fit by more than :data:`VERIFY_TOLERANCE`
+    takes its place in the bracket; the crossing is solved again from that bracket only
+    where the end it gives moves by more than the bracket's tolerance (a root stopped at
+    a point inside the interval within
+    :data:`~hemolib.identifiability.intervals.LEVEL_TOLERANCE` of the level is not moved
+    by a lower -LL far beyond it).
     """
     for _ in range(max_rounds):
         solution = solve_end(fits.between, inside, outside, base, level, centre)
         deciding = fits.verify(solution.outside, [solution.inside.theta])
         if deciding.nll <= level:
             return deciding
-        if deciding.nll < solution.outside.nll - VERIFY_TOLERANCE:
+        verified = bracket_end(solution.inside, deciding, base, level, solution.tolerance,
+                               solution.fits)
+        if (deciding.nll < solution.outside.nll - VERIFY_TOLERANCE
+                and abs(verified.value - solution.value) > solution.tolerance):
             inside, outside = solution.inside, deciding
             continue
-        status = ("discontinuity" if solution.discontinuity else
+        status = ("discontinuity" if verified.discontinuity else
                   "closed" if deciding.status is not None and deciding.status.converged
                   else "not converged")
         at_bounds = deciding.status.at_bounds if deciding.status is not None else ()
-        return End(solution.value if status != "not converged" else None, status,
-                   solution.inside, deciding, at_bounds)
+        return End(verified.value if status != "not converged" else None, status,
+                   verified.inside, deciding, at_bounds)
     return End(None, "not converged", inside, outside)
 
 
