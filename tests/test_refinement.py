@@ -1,8 +1,11 @@
 """Local refinement: the blended model, its regions, and refinement of a biased global fit."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from hemolib.datasets import load_dataset
 from hemolib.emulator import fit_emulator_set
 from hemolib.errors import HemolibError, IdentifiabilityError
 from hemolib.identifiability import (ErrorModel, MeasurementNoise, ProfileOptions, load_studies,
@@ -10,7 +13,7 @@ from hemolib.identifiability import (ErrorModel, MeasurementNoise, ProfileOption
 from hemolib.identifiability.local import fit_local
 from hemolib.identifiability.models import BlendedDesign, EmulatedDesign, Region
 from hemolib.identifiability.noise import residual_covariance
-from hemolib.identifiability.refinement import refine_studies, region_around
+from hemolib.identifiability.refinement import ensemble_runs, refine_studies, region_around
 from hemolib.parameters import ParameterSpace
 
 SPACE = ParameterSpace("analytic", ("a", "b"), ("1", "1"), (0.0, 0.0), (1.0, 1.0), (False, False),
@@ -192,3 +195,16 @@ def test_fit_local_keeps_the_global_emulators_where_a_local_fit_is_no_better():
     model = coarse.design(global_set)
     np.testing.assert_allclose(model.values(TRUTH), np.concatenate(list(series(TRUTH).values()),
                                                                     axis=1)[0], atol=1e-10)
+
+
+def test_cold_ensemble_runs_are_the_cold_started_test_sets_own(tmp_path):
+    """``ensemble_runs(chain=False)``, the runs of notebook 06's slices through a truth: the
+    shipped test set's rows (cold starts) to the last bits, cached apart from chained runs
+    of the same parameters (which end within the periodic test's tolerance of them)."""
+    test = load_dataset(Path(__file__).resolve().parents[1] / "data" / "windkessel" / "test.npz")
+    params = test.params[:3]
+    for chain in (False, True):
+        ok, found = ensemble_runs("windkessel", tmp_path, workers=1, chain=chain)(params, ["P1"])
+        error = np.abs(found["P1"] - test.series("P1")[:3]).max() / np.abs(test.series("P1")).max()
+        assert ok.all() and error <= (1e-12 if not chain else 1e-3), (chain, error)
+    assert len(list(tmp_path.iterdir())) == 2

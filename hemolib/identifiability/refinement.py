@@ -138,17 +138,21 @@ def _moves(old: Sequence[StudyResult], new: Sequence[StudyResult], bounds: np.nd
 
 
 def ensemble_runs(model: str, store, executor=None, progress: bool = False,
-                  workers: int | None = None):
+                  workers: int | None = None, chain: bool = True):
     """The default simulator of :func:`refine_studies`: ``simulate(params, outputs) -> (ok,
     {qoi: series})`` running :func:`~hemolib.run_ensemble` with the model's preset, cached in
     ``store`` under a name of the parameters' checksum (an interrupted round resumes), on
-    ``executor`` or else a pool of ``workers`` processes (default all cores)."""
+    ``executor`` or else a pool of ``workers`` processes (default all cores). ``chain``
+    as for :func:`~hemolib.run_ensemble`: False runs every sample cold, bit for bit the
+    run of the same parameters in a data set of cold starts (cached apart from chained
+    runs)."""
     from ..ensemble import run_ensemble
 
     def simulate(params: np.ndarray, outputs: Sequence[str]):
-        digest = hashlib.sha1(np.ascontiguousarray(params).tobytes()).hexdigest()[:12]
+        digest = hashlib.sha1(np.ascontiguousarray(params).tobytes()
+                              + (b"" if chain else b"cold")).hexdigest()[:12]
         done = run_ensemble(model, params, store=Path(store) / digest, executor=executor,
-                            progress=progress, workers=workers)
+                            progress=progress, workers=workers, chain=chain)
         return done.ok, {q: done.series(q) for q in outputs}
 
     return simulate
