@@ -369,7 +369,8 @@ def test_your_data(results_dir):
     assert found["conditional"] == bool(found["held"])
     confirmation = found["confirmation"]
     if found["settings"]["confirm"]:  # the main job's; quick mode leaves it to notebooks 03-05
-        assert confirmation["error"] is None and confirmation["confirmed"], "not confirmed"
+        assert confirmation["confirmed"] == ["full", "reduced"][:1 + found["conditional"]], (
+            "not confirmed")
     check = found["truth_check"]
     assert check is not None and check["contains_truth"], "no truth check on the example"
     missed = [key for key, inside in check["contains_truth"].items() if not inside]
