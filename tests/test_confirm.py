@@ -117,6 +117,7 @@ def test_a_biased_emulator_is_corrected_by_the_simulator(data):
     minimum = least_squares(lambda x: (data - decay(x)[0]) / SD, TRUTH, bounds=(LOWER, UPPER)).cost
     assert confirmed.nll == pytest.approx(minimum, abs=1e-4)
     emulated_b = result.profiles[1].interval
+    assert list(confirmed.profiles) == list(result.profiles)  # the screen's order, whatever ran first
     for index in range(3):
         prof = confirmed.profiles[index]
         for level in (0.95, 0.999):

@@ -179,3 +179,29 @@ def test_prefetched_runs_are_the_ones_this_process_would_simulate(tmp_path):
     np.testing.assert_array_equal(d.values_many(rows), expected)  # from memory, bit for bit
     assert d.simulations == 4
     assert list(d._states()) == list(serial._states())  # the same periodic states kept
+
+
+def test_mle_fits_on_workers_are_the_ones_this_process_would_make(tmp_path):
+    """pde_mle given an executor fits its best-screened starts side by side on the workers:
+    the same MLE, bit for bit, as in this process, and their runs counted here."""
+    import concurrent.futures as cf
+
+    from hemolib.identifiability import Problem
+    from hemolib.identifiability.pde import pde_mle
+
+    data = design().values(TRIAL)
+    width = SPACE.theta_bounds[:, 1] - SPACE.theta_bounds[:, 0]
+    starts = [BASE, BASE - 0.02 * width, BASE + 0.03 * width]
+
+    def problem(d):
+        return Problem(d, data, np.eye(data.size) / (0.02 * np.abs(data).max()),
+                       np.array([2, 3, 5]), BASE.copy())
+
+    serial_design, pooled_design = design(), design(cache=tmp_path)
+    serial = pde_mle(problem(serial_design), starts, n_fits=2)
+    with cf.ProcessPoolExecutor(2) as pool:
+        pooled = pde_mle(problem(pooled_design), starts, n_fits=2, executor=pool)
+    assert pooled.nll == serial.nll and np.array_equal(pooled.theta, serial.theta)
+    assert pooled.status == serial.status
+    assert pooled_design.simulations >= serial_design.simulations > 3  # re-simulated states
+    assert pooled_design.cycles >= serial_design.cycles

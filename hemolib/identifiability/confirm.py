@@ -203,6 +203,10 @@ def confirm_side(fits: PDEFits, mle: Point, levels: Sequence[float], trials: Seq
     return ends
 
 
+def _closed_ends(interval: Interval) -> int:
+    return (interval.lower is not None) + (interval.upper is not None)
+
+
 def _confirm_task(args) -> tuple[ConfirmedProfile, Point | None]:
     """Decide both ends of one parameter at every level (single-threaded BLAS)."""
     from threadpoolctl import threadpool_limits
@@ -269,16 +273,20 @@ def confirm(result, design, data: np.ndarray, whitening: np.ndarray,
     mle = pde_mle(problem, mle_candidates(result), executor=executor)
     mapper = map if executor is None else executor.map
     replaced, spent = 0, 0
+    # the dearest first, so that the workers finish together: each closed end of the
+    # screen's interval is a solved and verified end, an open one a fit at the bound
+    order = sorted(result.profiles.values(), key=lambda prof: -_closed_ends(prof.interval))
     while True:
-        tasks = [(problem, prof, mle, levels, dof, seed) for prof in result.profiles.values()]
+        tasks = [(problem, prof, mle, levels, dof, seed) for prof in order]
         bar = tqdm(total=len(tasks), disable=not progress, desc="PDE confirmation", unit="parameter")
-        profiles, lowest = {}, mle
+        found, lowest = {}, mle
         for confirmed, low in mapper(_confirm_task, tasks):
-            profiles[confirmed.index] = confirmed
+            found[confirmed.index] = confirmed
             spent += confirmed.simulations
             lowest = low if low is not None and low.nll < lowest.nll else lowest
             bar.update()
         bar.close()
+        profiles = {i: found[i] for i in result.profiles}
         if not lowest.nll < mle.nll - CONFIRM_TOLERANCE or replaced >= max_replacements:
             break
         mle = pde_mle(problem, [lowest.theta, mle.theta], n_fits=1)

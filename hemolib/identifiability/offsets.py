@@ -148,7 +148,8 @@ class OffsetDesign:
     """
 
     _DELEGATED = ("dim", "lower", "upper", "outputs", "space", "block_sizes", "n_components",
-                  "outside_training", "chain", "simulations", "describe")
+                  "outside_training", "chain", "simulations", "describe", "prefetch", "counts",
+                  "counts_since", "add_counts")
 
     def __init__(self, base, offsets: Offsets) -> None:
         unknown = [q for group in offsets.groups for q in group if q not in base.outputs]

@@ -22,6 +22,7 @@ The likelihood has the measurement covariance only: the simulator has no emulato
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -318,9 +319,12 @@ def _walk_and_sweep(fits: PDEFits, grid: np.ndarray, path: np.ndarray, tol: floa
 
 def pde_mle(problem: Problem, candidates: Sequence[np.ndarray], n_fits: int = MLE_STARTS,
             executor=None) -> Point:
-    """The PDE MLE from candidate theta' rows: screened by one simulation each (run on
-    ``executor`` where the model can prefetch them: :meth:`SimulatedDesign.prefetch`), fitted
-    (:data:`MLE_FIT`) from the ``n_fits`` lowest.
+    """The PDE MLE from candidate theta' rows: screened by one simulation each, fitted
+    (:data:`MLE_FIT`) from the ``n_fits`` lowest. Given an ``executor`` and a model that can
+    prefetch (:meth:`~hemolib.identifiability.simulated.SimulatedDesign.prefetch`), the
+    screen's runs and the fits run on its workers, the fits side by side (the same fits as
+    in this process, their runs counted in the model's
+    :meth:`~hemolib.identifiability.simulated.SimulatedDesign.counts`).
 
     Raises
     ------
@@ -328,17 +332,35 @@ def pde_mle(problem: Problem, candidates: Sequence[np.ndarray], n_fits: int = ML
         If every simulation or fit failed.
     """
     rows = np.array([np.asarray(c, dtype=float) for c in candidates])
-    if hasattr(problem.model, "prefetch"):
+    remote = executor is not None and hasattr(problem.model, "prefetch")
+    if remote:
         problem.model.prefetch(rows, executor)
     screened = np.nan_to_num(problem.nll_many(rows), nan=np.inf)
-    fits = [local_fit(problem, rows[k][problem.free], **MLE_FIT)
-            for k in np.argsort(screened, kind="stable")[:n_fits] if np.isfinite(screened[k])]
+    starts = [rows[k][problem.free] for k in np.argsort(screened, kind="stable")[:n_fits]
+              if np.isfinite(screened[k])]
+    if remote and len(starts) > 1:  # the fits side by side, their runs counted here
+        fits = []
+        for fit, counts in executor.map(_mle_fit, [(problem, x0) for x0 in starts]):
+            problem.model.add_counts(counts)
+            fits.append(fit)
+    else:
+        fits = [local_fit(problem, x0, **MLE_FIT) for x0 in starts]
     fits = [f for f in fits if f.ok]
     if not fits:
         raise IdentifiabilityError("every PDE fit of the MLE failed; check that the simulator "
                                    "runs at the emulator's estimate")
     best = min(fits, key=lambda f: f.nll)
     return Point(np.nan, best.theta, best.nll, best.status)
+
+
+def _mle_fit(args) -> tuple:
+    """One PDE fit of the MLE in a worker (:func:`pde_mle`): the result (without its chain's
+    end, which stays with the worker) and the counts of its runs; the same fit, bit for bit,
+    as in the calling process (a run does not depend on where it runs)."""
+    problem, x0 = args
+    before = problem.model.counts()
+    fit = local_fit(problem, x0, **MLE_FIT)
+    return dataclasses.replace(fit, anchor=None), problem.model.counts_since(before)
 
 
 def mle_candidates(result) -> list[np.ndarray]:

@@ -162,15 +162,18 @@ class Chain:
     end: Anchor | None = None
 
 
+COUNTERS = ("simulations", "warm_simulations", "cycles", "warm_cycles", "seconds")
+"""What a :class:`SimulatedDesign` counts of its runs (its attributes of these names)."""
+
+
 def _cold_run(args) -> tuple:
     """A design's cold run at theta' in a worker (:meth:`SimulatedDesign.prefetch`): its
-    outcome, periodic state (None unless converged), cycles and seconds."""
+    outcome, periodic state (None unless converged) and the counts of the run."""
     design, theta = args
     digest = design.digest(theta)
-    cycles, seconds = design.cycles, design.seconds
+    before = design.counts()
     outcome = design._simulate(theta, digest, None)
-    return (outcome, design._states().get(digest), design.cycles - cycles,
-            design.seconds - seconds)
+    return outcome, design._states().get(digest), design.counts_since(before)
 
 
 class SimulatedDesign:
@@ -381,14 +384,24 @@ class SimulatedDesign:
         if len(missing) < 2:
             return
         tasks = [(self, theta) for theta in missing.values()]
-        for digest, (outcome, state, cycles, seconds) in zip(missing, executor.map(_cold_run,
-                                                                                   tasks)):
+        for digest, (outcome, state, counts) in zip(missing, executor.map(_cold_run, tasks)):
             self._memory[digest] = outcome
             if state is not None:
                 self._keep_state(digest, state)
-            self.simulations += 1
-            self.cycles += cycles
-            self.seconds += seconds
+            self.add_counts(counts)
+
+    def counts(self) -> dict:
+        """The counters of this design's runs (:data:`COUNTERS`)."""
+        return {name: getattr(self, name) for name in COUNTERS}
+
+    def counts_since(self, before: dict) -> dict:
+        """The runs counted since :meth:`counts` gave ``before``."""
+        return {name: value - before[name] for name, value in self.counts().items()}
+
+    def add_counts(self, counts: dict) -> None:
+        """Count runs made for this design elsewhere (a worker's :meth:`counts_since`)."""
+        for name, value in counts.items():
+            setattr(self, name, getattr(self, name) + value)
 
     def _anchor_of(self, run: _Run) -> Anchor | None:
         """``run`` (a Jacobian's base) as an anchor if its periodic state is known: kept,
