@@ -203,5 +203,7 @@ def test_mle_fits_on_workers_are_the_ones_this_process_would_make(tmp_path):
         pooled = pde_mle(problem(pooled_design), starts, n_fits=2, executor=pool)
     assert pooled.nll == serial.nll and np.array_equal(pooled.theta, serial.theta)
     assert pooled.status == serial.status
+    # fitted on the workers: this process holds the screen's runs alone
+    assert len(pooled_design._memory) == len(starts) < len(serial_design._memory)
     assert pooled_design.simulations >= serial_design.simulations > 3  # re-simulated states
     assert pooled_design.cycles >= serial_design.cycles

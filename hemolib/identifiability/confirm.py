@@ -29,7 +29,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .intervals import Interval, Point, level_delta
+from .intervals import CLASSES, Interval, Point, level_delta
 from .likelihood import Problem
 from .pde import End, PDEFits, decide_end, end_interval, mle_candidates, pde_mle
 
@@ -203,10 +203,6 @@ def confirm_side(fits: PDEFits, mle: Point, levels: Sequence[float], trials: Seq
     return ends
 
 
-def _closed_ends(interval: Interval) -> int:
-    return (interval.lower is not None) + (interval.upper is not None)
-
-
 def _confirm_task(args) -> tuple[ConfirmedProfile, Point | None]:
     """Decide both ends of one parameter at every level (single-threaded BLAS)."""
     from threadpoolctl import threadpool_limits
@@ -273,9 +269,10 @@ def confirm(result, design, data: np.ndarray, whitening: np.ndarray,
     mle = pde_mle(problem, mle_candidates(result), executor=executor)
     mapper = map if executor is None else executor.map
     replaced, spent = 0, 0
-    # the dearest first, so that the workers finish together: each closed end of the
-    # screen's interval is a solved and verified end, an open one a fit at the bound
-    order = sorted(result.profiles.values(), key=lambda prof: -_closed_ends(prof.interval))
+    # the dearest first, so that the workers finish together: the screen's identifiable
+    # parameters (each closed end a solved and verified end, an open one a fit at the bound)
+    order = sorted(result.profiles.values(),
+                   key=lambda prof: CLASSES.index(prof.interval.classification))
     while True:
         tasks = [(problem, prof, mle, levels, dof, seed) for prof in order]
         bar = tqdm(total=len(tasks), disable=not progress, desc="PDE confirmation", unit="parameter")

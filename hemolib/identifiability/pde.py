@@ -12,10 +12,12 @@ point below the level and one above it
 (:func:`~hemolib.identifiability.intervals.solve_end`), then verifying the deciding
 point beyond the end: refits from its neighbour, from the emulator profile's solutions
 there and from the best of :data:`VERIFY_STARTS` Latin-hypercube starts (screened by one
-simulation each, with the hints) must find nothing lower by more than
-:data:`VERIFY_TOLERANCE`, and its fit must converge. The end's status says what decided it (:data:`END_STATUSES`):
-an end is never closed by a fit that failed, did not converge or stepped across the
-level.
+simulation each, with the hints). The lowest (among those within :data:`VERIFY_TOLERANCE`
+of it a converged one) decides: below the level, the end lies beyond it; lower by more
+than :data:`VERIFY_TOLERANCE` and moving the end by more than the bracket's tolerance, the
+crossing is solved again; otherwise the end is interpolated with it, and closed only if
+its fit converged. The end's status says what decided it (:data:`END_STATUSES`): an end
+is never closed by a fit that failed, did not converge or stepped across the level.
 
 The likelihood has the measurement covariance only: the simulator has no emulator error.
 """
