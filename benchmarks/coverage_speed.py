@@ -9,6 +9,11 @@ over 5 replicates; the ratio, and how many interval ends differ by more than 1e-
 of the parameter's range (and whether they lie closer to the MLE). Goals: >= 20x,
 no end differing.
 
+Then a chunk of 25 replicates as the coverage study analyses them, their starts
+screened from held values shared by the chunk (``replicate_intervals(held=...)``)
+against each screen evaluating its starts afresh: the ratio and whether the
+results are the same.
+
 Usage::
 
     python benchmarks/coverage_speed.py
@@ -32,6 +37,7 @@ from hemolib.identifiability.coverage import with_data
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "windkessel"
 REPLICATES = 5
+CHUNK = 25
 
 
 def main() -> None:
@@ -74,6 +80,21 @@ def main() -> None:
     print(f"ratio                            : {robust_time / cheap_time:8.1f}x (goal >= 20x)")
     print(f"ends differing by > 1e-3 of the range: {differ} of {ends}, {narrower} of them closer "
           "to the MLE than the robust end (goal: 0)")
+    chunk = [with_data(base, np.concatenate(list(noisy_data(clean, noise, (1, r)).values())))
+             for r in range(CHUNK)]
+    with threadpool_limits(1, "blas"):
+        start = time.perf_counter()
+        fresh = [replicate_intervals(problem, reference) for problem in chunk]
+        fresh_time = time.perf_counter() - start
+        start = time.perf_counter()
+        held = {}
+        shared = [replicate_intervals(problem, reference, held=held) for problem in chunk]
+        shared_time = time.perf_counter() - start
+    same = all(np.array_equal(a.theta, b.theta) and a.intervals == b.intervals
+               for a, b in zip(fresh, shared))
+    print(f"a chunk of {CHUNK} replicates, starts screened afresh : {fresh_time:8.2f} s")
+    print(f"                    from shared held values : {shared_time:8.2f} s "
+          f"({fresh_time / shared_time:.2f}x; the same results: {same})")
 
 if __name__ == "__main__":
     main()

@@ -256,6 +256,9 @@ class PointEvaluator:
         parent, var, deg, _ = basis._tree
         self.arrays = (basis.degree, parent, var, deg, basis._first_leaf,
                        np.ascontiguousarray(coef[basis._term].T))
+        self._indices_tree = basis.indices[basis._term]  # the terms' exponents in tree order
+        self._coef_terms = np.ascontiguousarray(self.arrays[5].T)  # (K, m)
+        self._held_degrees: dict[int, np.ndarray] = {}
 
     def values(self, u: np.ndarray) -> np.ndarray:
         """(m,) expansion values at one point ``u`` (P,)."""
@@ -266,6 +269,32 @@ class PointEvaluator:
         nodes = np.zeros((self.arrays[1].size, self.dim + 1))
         out = expansion_gradient(np.asarray(u, dtype=float), *self.arrays, nodes)
         return out[:, 0], out[:, 1:]
+
+    def held_parts(self, u: np.ndarray, held: int) -> np.ndarray:
+        """The expansions as polynomials in the coordinate ``held``, the others at points ``u``.
+
+        With the other coordinates of each point as given, the expansions at
+        u_held = v are sum_e psi_e(v) parts[:, e, :] (psi_e the orthonormal
+        Legendre polynomials): each term's product without its factor in
+        ``held``, summed by that factor's degree.
+
+        Parameters
+        ----------
+        u : numpy.ndarray
+            (n, P) points (their ``held`` coordinate is not used).
+        held : int
+            The coordinate.
+
+        Returns
+        -------
+        numpy.ndarray
+            (n, d + 1, m) parts.
+        """
+        if held not in self._held_degrees:
+            self._held_degrees[held] = np.ascontiguousarray(self._indices_tree[:, held])
+        degree, parent, var, deg, first_leaf, _ = self.arrays
+        return _held_parts(np.atleast_2d(np.asarray(u, dtype=float)), int(held), degree, parent,
+                           var, deg, first_leaf, self._coef_terms, self._held_degrees[held])
 
 
 @njit(cache=True, error_model="numpy")
@@ -285,6 +314,24 @@ def expansion_gradient(u, degree, parent, var, deg, first_leaf, coef, nodes):
     p, dp = _legendre_flat(u, degree)
     _node_gradient(p, dp, parent, var, deg, nodes)
     return coef @ nodes[first_leaf:]
+
+
+@njit(cache=True, error_model="numpy")
+def _held_parts(u, held, degree, parent, var, deg, first_leaf, coef, held_degree):
+    """(n, d+1, m) parts of :meth:`PointEvaluator.held_parts` at points ``u`` (n, P), for
+    tree-ordered coefficients ``coef`` (K, m); ``held_degree`` (K,) is each term's exponent
+    of ``held``."""
+    k, m = coef.shape
+    out = np.zeros((u.shape[0], degree + 1, m))
+    for i in range(u.shape[0]):
+        p, _ = _legendre_flat(u[i], degree)
+        p[held, :] = 1.0  # the held factor left out of every product
+        nodes = _node_products(p, parent, var, deg)
+        for t in range(k):
+            e, g = held_degree[t], nodes[first_leaf + t]
+            for j in range(m):
+                out[i, e, j] += coef[t, j] * g
+    return out
 
 
 @njit(cache=True, error_model="numpy")

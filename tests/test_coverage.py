@@ -14,7 +14,7 @@ from hemolib.identifiability import profile_problem
 from hemolib.identifiability.coverage import (Replicate, generating_noise, noisy_data,
                                               replicate_intervals, with_data)
 from hemolib.identifiability.coverage_stats import clopper_pearson, coverage_summary
-from test_identifiability import Model, linear
+from test_identifiability import Model, emulated, linear  # noqa: F401 (a fixture)
 
 T = np.linspace(0.0, 1.0, 32)
 
@@ -290,3 +290,33 @@ def test_a_replicates_mle_is_found_in_a_basin_no_reference_point_lies_in():
     assert theta[0] == pytest.approx(grid[np.argmin(nll)], abs=1e-4)
     assert found == pytest.approx(nll.min(), abs=1e-8)
     assert problem.nll(np.array([-1.0])) > found + 0.1  # the basin it started in is higher
+
+
+def test_replicates_screening_from_shared_held_values_equal_batch_screening(emulated):
+    """Two noisy replicates of an emulated problem, analysed with one dict of held values
+    (the reference's points screened from parts kept between the replicates), give the
+    intervals of batch screening (values_many at every screen) bit for bit."""
+    from hemolib.identifiability import EmulatedDesign
+
+    space, ems = emulated
+    design = EmulatedDesign(ems, ("P1", "Q2", "Q3"))
+    truth = space.to_theta(space.sample(1, seed=9))[0]
+    clean = design.values(truth)
+    free = [0, 3, 5, 6, 8]
+    base = make_problem(design, clean, list(design.block_sizes),
+                        fixed=[i for i in range(space.dim) if i not in free],
+                        theta_fixed=truth, whitening=np.eye(clean.size) / (0.02 * np.abs(clean).max()))
+    reference = profile_problem(base, fit_mle(base, n_starts=2),
+                                options=ProfileOptions(n_points=9, max_rounds=1))
+    rng = np.random.default_rng(4)
+    data = [clean + 0.02 * np.abs(clean).max() * rng.normal(size=clean.size) for _ in range(2)]
+    shared = {}
+    held = [replicate_intervals(with_data(base, d), reference, held=shared) for d in data]
+    assert set(shared) == set(free) and all(len(h._parts) > 20 for h in shared.values())
+    batch = [replicate_intervals(with_data(base, d), reference) for d in data]
+    for a, b in zip(held, batch):
+        assert a.failed is None and b.failed is None
+        np.testing.assert_array_equal(a.theta, b.theta)
+        assert a.nll == b.nll
+        assert {i: (v.lower, v.upper) for i, v in a.intervals.items()} == \
+            {i: (v.lower, v.upper) for i, v in b.intervals.items()}

@@ -28,6 +28,24 @@ def test_basis_equals_chaospy(dim, degree):
     np.testing.assert_allclose(basis.project(u, coef), reference @ coef, rtol=1e-10, atol=1e-10)
 
 
+def test_held_parts_give_the_expansion_at_every_value_of_the_held_coordinate():
+    """sum_e psi_e(v) parts[:, e] equals chaospy's expansion with coordinate 2 set to v."""
+    dim, degree = 5, 4
+    basis = TensorBasis(dim, degree)
+    dist = chaospy.J(*[chaospy.Uniform(-1, 1) for _ in range(dim)])
+    expansion = chaospy.generate_expansion(degree, dist, normed=True)
+    coef = np.random.default_rng(2).normal(size=(basis.size, 3))
+    u = np.random.default_rng(3).uniform(-1, 1, (10, dim))
+    parts = basis.point_evaluator(coef).held_parts(u, 2)
+    assert parts.shape == (10, degree + 1, 3)
+    for v in (-1.0, -0.3, 0.55, 1.0):
+        at = u.copy()
+        at[:, 2] = v
+        psi = legendre(np.array([v]), degree)[0][0]
+        np.testing.assert_allclose(np.einsum("e,nem->nm", psi, parts),
+                                   np.asarray(expansion(*at.T)).T @ coef, rtol=1e-10, atol=1e-10)
+
+
 def test_basis_is_orthonormal():
     """E[Psi_a Psi_b] = delta_ab under the uniform distribution (Gauss-Legendre quadrature)."""
     x, w = np.polynomial.legendre.leggauss(6)

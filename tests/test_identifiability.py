@@ -11,7 +11,7 @@ from scipy.optimize import least_squares
 
 from hemolib import parameter_space
 from hemolib.emulator import PCAPCE, EmulatorSet
-from hemolib.errors import IdentifiabilityError
+from hemolib.errors import HemolibError, IdentifiabilityError
 from hemolib.identifiability import (CLASSES, THRESHOLD, EmulatedDesign, Fit, Problem,
                                      ProfileOptions, check_profile, find_jumps, fit_mle,
                                      load_studies, make_problem, profile, profile_problem,
@@ -343,6 +343,25 @@ def test_design_model_matches_emulators(emulated):
         np.testing.assert_allclose(jac, np.concatenate([jacobians[q][n] for q in design.outputs]),
                                    rtol=1e-10, atol=1e-12)
     assert not design.outside_training(space.to_theta(x)).any()  # no filter was applied
+
+
+def test_held_values_equal_the_batch_values_and_reuse_their_points(emulated):
+    """The series with parameter 4 held at a value, from parts kept per point, equal
+    values_many at every value; points met before are not evaluated again."""
+    space, ems = emulated
+    design = EmulatedDesign(ems, ("P1", "Q2", "Q3"))
+    held = design.held(4)
+    rows = space.to_theta(space.sample(30, seed=6))
+    lo, hi = space.theta_bounds[4]
+    for value in np.linspace(lo, hi, 5):
+        rows[:, 4] = value
+        np.testing.assert_allclose(held.values(rows), design.values_many(rows), rtol=1e-12,
+                                   atol=1e-12)
+    assert len(held._parts) == 30  # the 30 points' parts, computed once
+    mixed = rows.copy()
+    mixed[0, 4] = lo
+    with pytest.raises(HemolibError, match="share the held parameter"):
+        held.values(mixed)
 
 
 def test_problem_residuals_by_the_compiled_kernel_match_the_model(emulated):

@@ -118,6 +118,16 @@ def test_blended_model_values_jacobian_and_kernels_agree():
     np.testing.assert_allclose(model.values([0.1, 0.9]), model.global_design.values([0.1, 0.9]))
 
 
+def test_blended_held_values_equal_the_batch_values_inside_on_the_ramp_and_outside():
+    model = _blended([0.2, 0.1], [0.8, 0.7])
+    rows = np.column_stack([np.zeros(4), [0.4, 0.15, 0.68, 0.9]])  # inside, ramps, outside
+    held = model.held(0)
+    for value in (0.1, 0.22, 0.5, 0.75):
+        rows[:, 0] = value
+        np.testing.assert_allclose(held.values(rows), model.values_many(rows), rtol=1e-12,
+                                   atol=1e-12)
+
+
 def test_region_around_pads_clips_and_only_grows(biased):
     _, _, _, studies = biased
     bounds = SPACE.theta_bounds

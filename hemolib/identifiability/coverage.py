@@ -111,9 +111,9 @@ class _ReplicateFits:
     solutions); fits may be started from the rows that fit best with the parameter at
     the value (screened in one batch), and every best fit joins it."""
 
-    def __init__(self, problem: Problem, index: int, library: list):
+    def __init__(self, problem: Problem, index: int, library: list, held=None):
         self.index = index
-        self.conditional = Conditional(problem, index, tol=FIT_TOLERANCE)
+        self.conditional = Conditional(problem, index, held, tol=FIT_TOLERANCE)
         self.library = library
 
     def __call__(self, value: float, starts: Sequence[np.ndarray], n_fits: int = 1,
@@ -217,7 +217,8 @@ def _fit_from_reference(problem: Problem, reference: ProblemProfiles, n_starts: 
 
 
 def replicate_intervals(problem: Problem, reference: ProblemProfiles, delta: float = THRESHOLD,
-                        march: int = 4, tol: float = 1e-3) -> Replicate:
+                        march: int = 4, tol: float = 1e-3, held: dict | None = None
+                        ) -> Replicate:
     """The MLE and profile intervals of one replicate, warm-started from a reference.
 
     The MLE is a multistart: fits from the reference's MLE, from the reference
@@ -258,6 +259,12 @@ def replicate_intervals(problem: Problem, reference: ProblemProfiles, delta: flo
         Reference grid points tried per side beyond the reference interval's end.
     tol : float
         -LL decrease counted as a lower minimum.
+    held : dict, optional
+        {parameter index: the model's
+        :class:`~hemolib.identifiability.models.HeldValues`} screening the starts, filled
+        where missing (models with ``held``); pass one dict to the replicates of one model
+        so that they share the work of screening the reference's points. None: each screen
+        evaluates its starts afresh (``nll_many``).
 
     Returns
     -------
@@ -271,7 +278,9 @@ def replicate_intervals(problem: Problem, reference: ProblemProfiles, delta: flo
         for _ in range(3):
             intervals, lowest = {}, Point(np.nan, mle, level)
             for i, prof in reference.profiles.items():
-                fits = _ReplicateFits(problem, i, library)
+                if held is not None and hasattr(problem.model, "held"):
+                    held.setdefault(i, problem.model.held(i))
+                fits = _ReplicateFits(problem, i, library, None if held is None else held.get(i))
                 ends = []
                 for side in (-1, 1):
                     end, low = _end(fits, prof, Point(mle[i], mle, level), level + delta, side,

@@ -100,7 +100,7 @@ def _replicates_task(args) -> list[Replicate]:
 
     problem, reference, clean, noise, seeds, study_weights = args
     sizes = [clean[q].size for q in clean]
-    out = []
+    out, held = [], {}  # the replicates share the model: one screening cache
     with threadpool_limits(1, "blas"):
         for seed in seeds:
             data = np.concatenate(list(noisy_data(clean, noise, seed).values()))
@@ -110,7 +110,8 @@ def _replicates_task(args) -> list[Replicate]:
                 out.append(Replicate(np.full(problem.theta_fixed.size, np.nan), np.nan,
                                      failed=f"{type(exc).__name__}: {exc}"))
                 continue
-            out.append(replicate_intervals(with_data(problem, data, whitening), reference))
+            out.append(replicate_intervals(with_data(problem, data, whitening), reference,
+                                           held=held))
     return out
 
 

@@ -202,12 +202,17 @@ class Conditional:
         The problem; ``index`` is one of its free parameters.
     index : int
         The held parameter.
+    held : HeldValues, optional
+        The model's :class:`~hemolib.identifiability.models.HeldValues` of ``index``,
+        which screens many starts cheaply (shared by the fits of problems with the same
+        model, e.g. noisy replicates).
     **settings
         ``max_iterations`` and ``tol`` of :func:`local_fit`.
     """
 
-    def __init__(self, problem: Problem, index: int, **settings) -> None:
+    def __init__(self, problem: Problem, index: int, held=None, **settings) -> None:
         self.problem = problem
+        self.held_values = held
         self.index = int(index)
         self.others = problem.free[problem.free != index]
         self.settings = settings
@@ -264,7 +269,7 @@ class Conditional:
         if len(rows) <= FEW and model_kind(self.problem.model) == "compiled":
             nll = np.array([self._nll(row) for row in rows])  # cheaper than a batch
         else:
-            nll = np.nan_to_num(self.problem.nll_many(rows), nan=np.inf)
+            nll = np.nan_to_num(self.problem.nll_many(rows, self.held_values), nan=np.inf)
         return [rows[k] for k in np.argsort(nll, kind="stable")[:n]]
 
     def _nll(self, theta: np.ndarray) -> float:

@@ -118,11 +118,15 @@ class Problem:
         """-LL = |r|^2 / 2 at the free values ``x``."""
         return 0.5 * float(np.sum(self.residuals(x) ** 2))
 
-    def nll_many(self, thetas: np.ndarray) -> np.ndarray:
+    def nll_many(self, thetas: np.ndarray, held=None) -> np.ndarray:
         """-LL at several full theta' rows (N, P), in one batch where the model offers
-        ``values_many``; NaN where the model fails (a simulation without periodic state)."""
+        ``values_many`` (or from ``held``, the model's
+        :class:`~hemolib.identifiability.models.HeldValues` of a parameter the rows share);
+        NaN where the model fails (a simulation without periodic state)."""
         thetas = np.atleast_2d(thetas)
-        if hasattr(self.model, "values_many"):
+        if held is not None:
+            values = held.values(thetas)
+        elif hasattr(self.model, "values_many"):
             values = self.model.values_many(thetas)
         else:
             values = np.array([self._values_or_nan(t) for t in thetas])

@@ -22,7 +22,7 @@ from numba import njit
 
 from ..emulator import EmulatorSet, filter_applies, in_filter_region
 from ..errors import HemolibError
-from ..polynomials import expansion_gradient, expansion_values
+from ..polynomials import expansion_gradient, expansion_values, legendre
 from .lm import Kernel, levenberg_marquardt
 
 
@@ -84,6 +84,11 @@ class EmulatedDesign:
         scores = self._basis.project(self._unit(np.atleast_2d(thetas)), self._coef)
         return self._mean + scores @ self._components.T
 
+    def held(self, index: int) -> "HeldValues":
+        """Series at many points that differ from points met before in parameter ``index``
+        only (:class:`HeldValues`)."""
+        return HeldValues(self, index)
+
     def kernel_args(self, whitening: np.ndarray) -> tuple:
         """The arguments of :func:`_expansion_residuals` for whitening matrix W: the box,
         W mu, W C, the score evaluator's arrays and a work array."""
@@ -113,6 +118,54 @@ class EmulatedDesign:
             raise HemolibError("the training filter is defined on MPA pressure: fit a P1 emulator "
                                "to tell where the emulators were trained")
         return ~in_filter_region(mpa)
+
+
+class HeldValues:
+    """``values_many`` of an emulated design at points with one parameter held at a value,
+    for screening the same starts at many values (a profile's or an interval end's).
+
+    The expansion is a polynomial of degree d in the held parameter whose coefficients
+    depend on the other parameters (:meth:`~hemolib.polynomials.TensorBasis.held_parts`):
+    they are computed once per point and kept, so that the series at another value of the
+    held parameter cost a contraction over d + 1 terms instead of a pass over the basis.
+    Equal to ``values_many`` up to rounding.
+
+    Parameters
+    ----------
+    design : EmulatedDesign
+        The design.
+    index : int
+        The held parameter.
+    """
+
+    LIMIT = 20000
+    """Points kept at most (the oldest go first)."""
+
+    def __init__(self, design: EmulatedDesign, index: int) -> None:
+        self.design, self.index = design, int(index)
+        self._parts: dict[bytes, np.ndarray] = {}
+
+    def values(self, thetas: np.ndarray) -> np.ndarray:
+        """Series (N, n) at theta' rows (N, P) that share the held parameter's value."""
+        design, index = self.design, self.index
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        value = thetas[0, index]
+        if np.any(thetas[:, index] != value):
+            raise HemolibError("the rows must share the held parameter's value")
+        others = thetas.copy()
+        others[:, index] = 0.0
+        keys = [row.tobytes() for row in others]
+        missing = [k for k, key in enumerate(keys) if key not in self._parts]
+        if missing:
+            found = design._scores.held_parts(design._unit(thetas[missing]), index)
+            for k, part in zip(missing, found):
+                self._parts[keys[k]] = part
+            while len(self._parts) > self.LIMIT:
+                del self._parts[next(iter(self._parts))]
+        parts = np.array([self._parts[key] for key in keys])  # (N, d+1, m)
+        u = (value - design._offset[index]) * design._scale[index] - 1.0
+        psi = legendre(np.array([u]), design._basis.degree)[0][0]
+        return design._mean + np.einsum("e,nem->nm", psi, parts) @ design._components.T
 
 
 @njit(cache=True, error_model="numpy")
@@ -253,15 +306,13 @@ class BlendedDesign:
 
     def values_many(self, thetas: np.ndarray) -> np.ndarray:
         """Series (N, n) at several points theta' (N, P)."""
-        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
-        w = self.region.weight(thetas)
-        values = np.zeros((thetas.shape[0], sum(self.block_sizes)))
-        outside, inside = w < 1, w > 0  # each emulator only where its weight is positive
-        if outside.any():
-            values[outside] = (1 - w[outside, None]) * self.global_design.values_many(thetas[outside])
-        if inside.any():
-            values[inside] += w[inside, None] * self.local_design.values_many(thetas[inside])
-        return values
+        return _blended(self, thetas, self.global_design.values_many,
+                        self.local_design.values_many)
+
+    def held(self, index: int) -> "BlendedHeldValues":
+        """Series at many points that differ from points met before in parameter ``index``
+        only (:class:`BlendedHeldValues`)."""
+        return BlendedHeldValues(self, index)
 
     def kernel(self, whitening: np.ndarray) -> Kernel:
         """The compiled functions and arguments of the compiled optimiser."""
@@ -272,6 +323,35 @@ class BlendedDesign:
     def outside_training(self, thetas: np.ndarray) -> np.ndarray:
         """(n,) whether the global emulators were trained without samples like these."""
         return self.global_design.outside_training(thetas)
+
+
+class BlendedHeldValues:
+    """:class:`HeldValues` of a :class:`BlendedDesign`: those of its global and local
+    designs, blended by the region's weight at each point."""
+
+    def __init__(self, design: BlendedDesign, index: int) -> None:
+        self.design = design
+        self._global = HeldValues(design.global_design, index)
+        self._local = HeldValues(design.local_design, index)
+
+    def values(self, thetas: np.ndarray) -> np.ndarray:
+        """Series (N, n) at theta' rows (N, P) that share the held parameter's value."""
+        return _blended(self.design, thetas, self._global.values, self._local.values)
+
+
+def _blended(design: BlendedDesign, thetas: np.ndarray, global_values, local_values
+             ) -> np.ndarray:
+    """Series (N, n) of a blended design at theta' rows (N, P) from its global and local
+    designs' ``values(thetas)`` functions, each called only where its weight is positive."""
+    thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+    w = design.region.weight(thetas)
+    values = np.zeros((thetas.shape[0], sum(design.block_sizes)))
+    outside, inside = w < 1, w > 0
+    if outside.any():
+        values[outside] = (1 - w[outside, None]) * global_values(thetas[outside])
+    if inside.any():
+        values[inside] += w[inside, None] * local_values(thetas[inside])
+    return values
 
 
 @njit(cache=True)
