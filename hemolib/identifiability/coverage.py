@@ -235,16 +235,21 @@ def replicate_intervals(problem: Problem, reference: ProblemProfiles, delta: flo
     beyond it. A profile below the level to the end of the range leaves that
     end open. A profile point below the MLE lowers the level and the intervals
     are solved again from it (at most twice). Far cheaper than the robust
-    profiles of :func:`~hemolib.identifiability.profile_problem` (about 180x,
+    profiles of :func:`~hemolib.identifiability.profile_problem` (over 100x,
     ``benchmarks/coverage_speed.py``) and equal to them where the replicate's
     conditional optima lie near the points met. Both errors of a local search
     remain possible, neither is excluded: where the noise opens a basin of the
     conditional fits none of the points reaches, an end can lie too close
-    (measured: 2 of 90 ends of 5 Windkessel D3 replicates: too narrow, coverage
-    too low); where every start of the MLE misses its basin, the level lies too
-    high and the intervals too wide (coverage too high), unless a profile point
-    below it is met, which re-solves them from there. A second minimum beyond
-    the crossing is not searched for.
+    (coverage too low); where every start of the MLE misses its basin, the level
+    lies too high and the intervals too wide (coverage too high), unless a
+    profile point below it is met, which re-solves them from there. A second
+    minimum beyond the crossing is not searched for. The benchmark counts the
+    ends that differ from robust profiles of the same replicates, and on which
+    side: on the Windkessel's D3 at 2 % noise not rarely (several ends of each
+    of its 5 replicates lie up to a tenth of the range too close, where the
+    robust profile lies below the level), so that the coverage study's coverage
+    is that of these intervals, a lower bound of the robust ones' where the
+    ends lie too close.
 
     Parameters
     ----------
