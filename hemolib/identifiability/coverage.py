@@ -245,11 +245,12 @@ def replicate_intervals(problem: Problem, reference: ProblemProfiles, delta: flo
     profile point below it is met, which re-solves them from there. A second
     minimum beyond the crossing is not searched for. The benchmark counts the
     ends that differ from robust profiles of the same replicates, and on which
-    side: on the Windkessel's D3 at 2 % noise not rarely (several ends of each
-    of its 5 replicates lie up to a tenth of the range too close, where the
-    robust profile lies below the level), so that the coverage study's coverage
-    is that of these intervals, a lower bound of the robust ones' where the
-    ends lie too close.
+    side. On the Windkessel's D3 at 2 % noise they are not rare: most of its
+    replicates have ends too close, where the robust profile lies below the
+    level in a basin none of the points met lies in (one end even closed where
+    the robust profile is open). The coverage study's coverage is that of these
+    intervals: where their ends lie too close, a lower bound of the robust
+    profiles' coverage, with identifiable fractions that are too high.
 
     Parameters
     ----------
