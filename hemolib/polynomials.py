@@ -257,8 +257,6 @@ class PointEvaluator:
         self.arrays = (basis.degree, parent, var, deg, basis._first_leaf,
                        np.ascontiguousarray(coef[basis._term].T))
         self._indices_tree = basis.indices[basis._term]  # the terms' exponents in tree order
-        self._coef_terms = np.ascontiguousarray(self.arrays[5].T)  # (K, m)
-        self._held_degrees: dict[int, np.ndarray] = {}
 
     def values(self, u: np.ndarray) -> np.ndarray:
         """(m,) expansion values at one point ``u`` (P,)."""
@@ -290,11 +288,10 @@ class PointEvaluator:
         numpy.ndarray
             (n, d + 1, m) parts.
         """
-        if held not in self._held_degrees:
-            self._held_degrees[held] = np.ascontiguousarray(self._indices_tree[:, held])
-        degree, parent, var, deg, first_leaf, _ = self.arrays
+        degree, parent, var, deg, first_leaf, coef = self.arrays
         return _held_parts(np.atleast_2d(np.asarray(u, dtype=float)), int(held), degree, parent,
-                           var, deg, first_leaf, self._coef_terms, self._held_degrees[held])
+                           var, deg, first_leaf, np.ascontiguousarray(coef.T),
+                           np.ascontiguousarray(self._indices_tree[:, held]))
 
 
 @njit(cache=True, error_model="numpy")

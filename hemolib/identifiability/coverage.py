@@ -284,8 +284,8 @@ def replicate_intervals(problem: Problem, reference: ProblemProfiles, delta: flo
         for _ in range(3):
             intervals, lowest = {}, Point(np.nan, mle, level)
             for i, prof in reference.profiles.items():
-                if held is not None and hasattr(problem.model, "held"):
-                    held.setdefault(i, problem.model.held(i))
+                if held is not None and i not in held and hasattr(problem.model, "held"):
+                    held[i] = problem.model.held(i)
                 fits = _ReplicateFits(problem, i, library, None if held is None else held.get(i))
                 ends = []
                 for side in (-1, 1):

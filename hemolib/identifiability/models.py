@@ -122,10 +122,10 @@ class EmulatedDesign:
 
 class HeldValues:
     """``values_many`` of an emulated design at points with one parameter held at a value,
-    for screening the same starts at many values (a profile's or an interval end's).
+    for screening the same starts at many values (a coverage replicate's interval ends).
 
     The expansion is a polynomial of degree d in the held parameter whose coefficients
-    depend on the other parameters (:meth:`~hemolib.polynomials.TensorBasis.held_parts`):
+    depend on the other parameters (:meth:`~hemolib.polynomials.PointEvaluator.held_parts`):
     they are computed once per point and kept, so that the series at another value of the
     held parameter cost a contraction over d + 1 terms instead of a pass over the basis.
     Equal to ``values_many`` up to rounding.
